@@ -10,17 +10,29 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from pathlib import Path
 
 import numpy as np
 
 from fem_dns.errors import DnsError
-from meshes.provenance import atomic_write_json, atomic_write_text
+from meshes.provenance import atomic_write_json, atomic_write_text, json_default
 
 RUN_COLUMNS = ("case", "kind", "phi", "Wi", "beta", "ns", "seed", "U", "G", "K", "F", "K_traction",
                "force_balance_rel_diff", "n_dofs", "n_ranks", "solver", "iterations", "wall_s",
                "record")
 TABLE_COLUMNS = ("phi", "Wi", "F", "std_err", "rel_std_err", "nc", "beta")
+
+
+def record_path(case: dict) -> Path:
+    """Where the JSON record of a validated case goes: ``output.dir / <case.name>.json``."""
+    return Path(case["output"]["dir"]) / f"{case['case']['name']}.json"
+
+
+def case_entry(case: dict) -> dict:
+    """The case as its record stores it: the sweep table dropped (the case is one point of it),
+    values in the JSON types the record is written with, so that a read record compares equal."""
+    return json.loads(json.dumps({k: v for k, v in case.items() if k != "sweep"}, default=json_default))
 
 
 def write_record(path, record: dict) -> None:

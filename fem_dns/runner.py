@@ -25,7 +25,8 @@ from fem_dns.forces import (consistent_sphere_forces, drag_summary, inlet_pressu
                             superficial_velocity)
 from fem_dns.linear_solvers import LinearSolverSettings, settings_dict
 from fem_dns.problem import load_problem
-from fem_dns.records import aggregate, append_run_csv, check_run_csv, run_row, write_record, write_table
+from fem_dns.records import (aggregate, append_run_csv, case_entry, check_run_csv, record_path, run_row,
+                             write_record, write_table)
 from meshes.provenance import provenance
 
 
@@ -171,7 +172,7 @@ def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print) -> dict:
 
     meta = problem.meta
     record = {
-        "case": {k: v for k, v in case.items() if k != "sweep"},
+        "case": case_entry(case),
         "mesh": {"path": str(mesh_path), "reused": reused, "kind": problem.kind,
                  "configuration_kind": meta.get("kind"), "n_spheres": problem.n_spheres,
                  "phi": problem.phi, "phi_nominal": meta.get("phi_nominal"), "seed": meta.get("seed"),
@@ -189,14 +190,14 @@ def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print) -> dict:
         "provenance": provenance(stage="fem_dns", n_ranks=comm.size, case_file=case.get("source", "")),
     }
     if comm.rank == 0:
-        record_path = out_dir / f"{name}.json"
-        row = run_row(record, record_path)
-        write_record(record_path, record)
+        path = record_path(case)
+        row = run_row(record, path)
+        write_record(path, record)
         append_run_csv(run_csv, row)
         msg = f"K = {result['K']:.5g}, <F> = {result['F']:.5g}"
         if "force_balance_rel_diff" in result:
             msg += f", force balance rel. diff {result['force_balance_rel_diff']:.2e}"
-        say(f"[{name}] {msg}; {wall['total']:.1f} s -> {record_path}", flush=True)
+        say(f"[{name}] {msg}; {wall['total']:.1f} s -> {path}", flush=True)
     comm.barrier()
     return record
 
@@ -204,15 +205,14 @@ def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print) -> dict:
 def finished_record(case: dict) -> dict | None:
     """The record a previous run wrote for exactly this case (same case table, sweep expanded),
     or None. Records are written whole or not at all, so one that parses is complete."""
-    path = Path(case["output"]["dir"]) / f"{case['case']['name']}.json"
+    path = record_path(case)
     if not path.is_file():
         return None
     try:
         record = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    wanted = json.loads(json.dumps({k: v for k, v in case.items() if k != "sweep"}, default=str))
-    return record if record.get("case") == wanted and "result" in record else None
+    return record if record.get("case") == case_entry(case) and "result" in record else None
 
 
 def run_cases(cases: list[dict], comm=MPI.COMM_WORLD, progress=print, resume: bool = True) -> list[dict]:

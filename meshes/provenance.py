@@ -63,10 +63,11 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 def atomic_write_json(path: str | os.PathLike, data) -> None:
     """``atomic_write_text`` for a JSON document (indented, keys in insertion order)."""
-    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
 
 
-def _json_default(obj):
+def json_default(obj):
+    """``json.dumps`` default of every record writer: numpy scalars and arrays as lists."""
     # numpy scalars and arrays without importing numpy here
     if hasattr(obj, "tolist"):
         return obj.tolist()

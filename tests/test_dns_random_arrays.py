@@ -16,6 +16,7 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
+from closure.laws import get_law  # noqa: E402
 from fem_dns.case import validate_case  # noqa: E402
 from fem_dns.records import standard_error  # noqa: E402
 from fem_dns.runner import run_cases  # noqa: E402
@@ -23,9 +24,7 @@ from fem_dns.runner import run_cases  # noqa: E402
 PHI, NS, SEEDS = 0.2, 8, [1, 2, 3]
 
 
-def van_der_hoef(phi):
-    """DESIGN.md section 4, Eq. 12."""
-    return 10 * phi / (1 - phi) ** 2 + (1 - phi) ** 2 * (1 + 1.5 * np.sqrt(phi))
+van_der_hoef = get_law("van_der_hoef")  # DESIGN.md section 4, Eq. 12
 
 
 def seed_table1(reference_dir, phi):
