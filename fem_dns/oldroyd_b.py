@@ -20,6 +20,11 @@ Case options, table ``[oldroyd_b]`` (all optional):
     wi_path           list of Wi before the requested one (default: 0.25, 0.5, 1, 2, ... below Wi)
     checkpoint        path stem for the continuation checkpoint (resume after a kill)
     max_pseudo_steps  pseudo-time steps per Wi (default 300)
+    dt_initial        first pseudo-time step, units a/U (default 0.1); a step whose Newton solve
+                      fails is rejected and retried at dt / 4
+    newton_max_iterations         iterations of the steady Newton solve (default 25)
+    pseudo_newton_max_iterations  iterations per pseudo-time step (default 8): a step that needs
+                      more is taken as too long
     linear_solver     "fieldsplit" (default: FGMRES + block preconditioner) or "mumps"
                       (``linear_solvers.viscoelastic_ksp``; MUMPS took 35-55 s per factorisation of a
                       15k-unknown simple cubic cell here, the fieldsplit solve 1.7 s)
@@ -41,12 +46,13 @@ from fem_dns.linear_solvers import VISCOELASTIC_METHODS, ViscoelasticLinearSetti
 from fem_dns.periodic import periodic_constraint
 from fem_dns.viscoelastic_forms import (Geometry, Parameters, conformation_spectrum, measure,
                                         mixed_element, oldroyd_b_residual, polymer_stress_of)
-from fem_dns.viscoelastic_newton import ScalarConstraint
+from fem_dns.viscoelastic_newton import NewtonSettings, ScalarConstraint
 from fem_dns.viscoelastic_output import polymer_fields
 from meshes import tags
 
 GEOMETRY = Geometry("3d")
-OPTIONS = {"wi_path": list, "checkpoint": str, "max_pseudo_steps": int, "linear_solver": str}
+OPTIONS = {"wi_path": list, "checkpoint": str, "max_pseudo_steps": int, "linear_solver": str,
+           "dt_initial": (int, float), "newton_max_iterations": int, "pseudo_newton_max_iterations": int}
 
 
 class OldroydBInputError(DnsError):
@@ -67,10 +73,15 @@ def validate_options(options: dict | None) -> dict:
     for key, value in options.items():
         if key not in OPTIONS:
             raise OldroydBInputError(f"unknown [oldroyd_b] option {key!r}; valid: {sorted(OPTIONS)}")
-        if not isinstance(value, OPTIONS[key]):
-            raise OldroydBInputError(f"[oldroyd_b] {key} must be a {OPTIONS[key].__name__}, got {value!r}")
-    if "max_pseudo_steps" in options and options["max_pseudo_steps"] < 1:
-        raise OldroydBInputError("[oldroyd_b] max_pseudo_steps must be >= 1")
+        wanted = OPTIONS[key]
+        if not isinstance(value, wanted) or isinstance(value, bool):
+            name = "number" if isinstance(wanted, tuple) else wanted.__name__
+            raise OldroydBInputError(f"[oldroyd_b] {key} must be a {name}, got {value!r}")
+    for key in ("max_pseudo_steps", "newton_max_iterations", "pseudo_newton_max_iterations"):
+        if key in options and options[key] < 1:
+            raise OldroydBInputError(f"[oldroyd_b] {key} must be >= 1, got {options[key]}")
+    if "dt_initial" in options and not options["dt_initial"] > 0:
+        raise OldroydBInputError(f"[oldroyd_b] dt_initial must be > 0 (units a/U), got {options['dt_initial']}")
     if options.get("linear_solver", "fieldsplit") not in VISCOELASTIC_METHODS:
         raise OldroydBInputError(f"[oldroyd_b] linear_solver must be one of {VISCOELASTIC_METHODS}, "
                                  f"got {options['linear_solver']!r}")
@@ -152,7 +163,15 @@ def solve(problem, case: dict, log=print) -> dict:
                                 lambda: conformation_spectrum(state, GEOMETRY, domain.comm), mpc=mpc,
                                 constraint=constraint)
     linear = ViscoelasticLinearSettings(method=options.get("linear_solver", "fieldsplit"))
-    settings = SteadyStateSettings(max_pseudo_steps=options.get("max_pseudo_steps", 300), linear=linear)
+    defaults = SteadyStateSettings()
+    settings = SteadyStateSettings(
+        max_pseudo_steps=options.get("max_pseudo_steps", defaults.max_pseudo_steps),
+        dt_initial=float(options.get("dt_initial", defaults.dt_initial)),
+        newton=NewtonSettings(max_iterations=options.get("newton_max_iterations",
+                                                         defaults.newton.max_iterations)),
+        pseudo_newton=NewtonSettings(max_iterations=options.get("pseudo_newton_max_iterations",
+                                                                defaults.pseudo_newton.max_iterations)),
+        linear=linear)
     solver = SteadyStateSolver(system, settings, log)
     path = [float(w) for w in options.get("wi_path", [])]
     path = sorted({w for w in path if 0 < w < Wi} | {Wi}) if path else default_wi_path(Wi)

@@ -32,6 +32,9 @@ def test_solve_checks_the_fluid_before_touching_the_problem():
 @pytest.mark.parametrize("options, match", [({"wi_steps": [1]}, "unknown"),
                                             ({"linear_solver": "lu"}, "linear_solver"),
                                             ({"max_pseudo_steps": 0}, "max_pseudo_steps"),
+                                            ({"newton_max_iterations": 0}, "newton_max_iterations"),
+                                            ({"dt_initial": -0.1}, "dt_initial"),
+                                            ({"dt_initial": "1e-2"}, "dt_initial must be a number"),
                                             ({"wi_path": 0.5}, "wi_path must be a list")])
 def test_bad_options_are_named(options, match):
     with pytest.raises(oldroyd_b.OldroydBInputError, match=match):

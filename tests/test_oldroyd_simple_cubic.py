@@ -118,6 +118,34 @@ def test_force_balance_with_polymer_stress_and_imposed_flux(runs):
 
 
 @pytest.mark.verification
+def test_bad_time_step_is_rejected_and_retried(runs, mesh_path):
+    """The steady Newton solve is limited to one iteration (so it fails) and a pseudo-time step to
+    three; the march starts at dt = 10 a/U, a thousand relaxation times at Wi = 0.01, far too long
+    for three iterations from the uniform initial flow. Each failed step must be rejected and
+    retried from the last accepted state at dt / 4, and the run must still reach the steady state
+    that steady Newton finds on this mesh (no rejected state is kept). Measured: four rejections
+    (dt 10 -> 0.156), then steps from dt 0.039 up, and the polish by steady Newton."""
+    problem = load_problem(mesh_path, eta_s=0.5, G=1.0)
+    result = oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": 0.01},
+                                       "oldroyd_b": {"dt_initial": 10.0, "newton_max_iterations": 1,
+                                                     "pseudo_newton_max_iterations": 3}}, log=quiet)
+    (record,) = result["viscoelastic"]["records"]
+    history = record["history"]
+    assert history[0]["kind"] == "steady_newton" and not history[0]["converged"]
+    first = next(i for i, h in enumerate(history) if h["kind"] == "pseudo_step")
+    before = history[1:first]
+    assert before and all(h["kind"] == "pseudo_step_rejected" for h in before)
+    assert [h["dt"] for h in before[:2]] == [10.0, 2.5]
+    assert history[first]["dt"] == before[-1]["dt"] / 4  # retried at a quarter of the failed step
+    assert all(np.isfinite(h["F"]) for h in history if h["kind"] == "pseudo_step")
+    assert record["converged"] and record["method"].startswith("pseudo_time")
+    assert record["conformation"]["spd"]
+    _, steady = runs
+    K_steady = {r["Wi"]: r["F"] for r in steady["viscoelastic"]["records"]}[0.01]
+    assert record["F"] == pytest.approx(K_steady, rel=1e-6)
+
+
+@pytest.mark.verification
 @pytest.mark.mpi
 def test_mpirun_two_ranks_reproduces_serial(runs, mesh_path, tmp_path):
     """The case runner on 2 ranks (bjacobi + ILU on Psi instead of ILU) reaches the same steady
