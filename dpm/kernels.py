@@ -201,10 +201,11 @@ def _slab(xa, o, h, n, periodic):
 def slab_bins(x, origin, spacing, shape, periodic):
     """Bin particles into x-slabs two cells wide (stable), for colour-parallel deposition.
 
-    Returns ``(order, start, colourable)``: slab ``s`` holds rows ``order[start[s]:start[s + 1]]``;
-    ``colourable`` is false when the slabs cannot be split into two conflict-free colours
-    (fewer than two slabs, or an odd number of slabs along a periodic x), and deposition then
-    runs the slabs one after another.
+    Returns ``(order, start, colourable)``: slab ``s`` holds rows ``order[start[s]:start[s + 1]]``,
+    ``order`` empty when it is the identity (parcels sorted by cell, x-major: the usual case,
+    nothing to allocate); ``colourable`` is false when the slabs cannot be split into two
+    conflict-free colours (fewer than two slabs, or an odd number of slabs along a periodic x),
+    and deposition then runs the slabs one after another.
     """
     n_slab = (shape[0] + 1) // 2
     start = np.zeros(n_slab + 2, np.int64)
@@ -216,7 +217,7 @@ def slab_bins(x, origin, spacing, shape, periodic):
         descents += s < previous
         previous = s
     if descents == 0:       # the stable sort is the identity: only the slab starts are needed
-        order = np.arange(x.shape[0])
+        order = np.empty(0, np.int64)
         for s in range(n_slab + 1):
             start[s + 1] += start[s]
     else:
@@ -256,6 +257,14 @@ def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, spacing, shape, pe
         _scatter(w, m, mac_q[p, m, 2], cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz)
 
 
+@numba.njit(inline="always", **_JIT)
+def _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, spacing, shape, periodic):
+    """:func:`_scatter_one` of every parcel of slab s, in the order of ``order`` (empty: identity)."""
+    identity = order.shape[0] == 0
+    for r in range(start[s], start[s + 1]):
+        _scatter_one(cells, cell_q, u, v, w, mac_q, x, r if identity else order[r], origin, spacing, shape, periodic)
+
+
 @numba.njit(**_JIT_GRID)
 def scatter(cells, cell_q, u, v, w, mac_q, x, order, start, colourable, origin, spacing, shape, periodic):
     """Particle -> grid in one pass, the transpose of :func:`gather`: add ``cell_q[p, m]`` times
@@ -269,13 +278,11 @@ def scatter(cells, cell_q, u, v, w, mac_q, x, order, start, colourable, origin, 
     if colourable:
         for colour in range(2):
             for t in prange((n_slab - colour + 1) // 2):
-                s = colour + 2 * t
-                for r in range(start[s], start[s + 1]):
-                    _scatter_one(cells, cell_q, u, v, w, mac_q, x, order[r], origin, spacing, shape, periodic)
+                _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, colour + 2 * t, origin, spacing, shape,
+                              periodic)
     else:
         for s in range(n_slab):
-            for r in range(start[s], start[s + 1]):
-                _scatter_one(cells, cell_q, u, v, w, mac_q, x, order[r], origin, spacing, shape, periodic)
+            _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, spacing, shape, periodic)
     for a, field in enumerate((u, v, w)):
         _copy_periodic_face_images(field, a, shape, periodic)
 
@@ -294,13 +301,19 @@ def _copy_periodic_face_images(field, axis, shape, periodic):
 
 
 # --- the bare particle push ------------------------------------------------------------------
+#: beyond this r, e^-r is below half an ulp of 1 and 1 - e^-r rounds to 1 exactly: no expm1 call
+#: (a libm call, ~15 ns, the largest single cost of a push: particle response times are far below
+#: the fluid step, r = dt / tau ~ 100 in the seed's scenes)
+_R_SATURATED = 40.0
+
+
 @numba.njit(**_JIT)
 def _phi1_phi2(r):
     """phi1 = (1 - e^-r) / r and phi2 = (r - 1 + e^-r) / r^2 of the exponential integrator,
     by series for small r where the closed forms cancel."""
     if r < 1e-4:
         return 1.0 - r / 2.0 + r * r / 6.0, 0.5 - r / 6.0 + r * r / 24.0
-    em1 = -np.expm1(-r)
+    em1 = 1.0 if r > _R_SATURATED else -np.expm1(-r)
     return em1 / r, (r - em1) / (r * r)
 
 

@@ -79,11 +79,13 @@ def parcel_moments(v, d, rho, weight, q):
 def cell_state(moments, cell_volume, p_s, beta, theta_cp, eps, state, stress):
     """From the deposited moments (volume, mass, momentum (3), m |v|^2) per cell, the gathered
     fields ``state`` = (theta, u_bar (3), u'^2) and ``stress`` = (the packing stress sigma (Pa),
-    the excess solid fraction max(theta - theta_cp, 0)). An
-    integer ``beta`` is raised by multiplication (there is no vector pow here: a pow call costs
-    ~20 ns a cell, DESIGN.md section 5)."""
+    the excess solid fraction max(theta - theta_cp, 0)); ``moments`` is left zero for the next
+    deposit (no separate clearing pass). Returns the number of over-packed cells (theta >
+    theta_cp). An integer ``beta`` is raised by multiplication (there is no vector pow here: a pow
+    call costs ~20 ns a cell, DESIGN.md section 5)."""
     nx, ny, nz = stress.shape[:3]
     whole = beta == np.floor(beta)
+    over = 0
     for i in prange(nx):
         for j in range(ny):
             for k in range(nz):
@@ -94,11 +96,15 @@ def cell_state(moments, cell_volume, p_s, beta, theta_cp, eps, state, stress):
                 state[i, j, k, 0] = theta
                 state[i, j, k, 1], state[i, j, k, 2], state[i, j, k, 3] = u0, u1, u2
                 state[i, j, k, 4] = max(moments[i, j, k, 5] * inv_m - (u0 * u0 + u1 * u1 + u2 * u2), 0.0)
+                for m in range(6):
+                    moments[i, j, k, m] = 0.0
                 # eps (1 - theta_cp) beyond close packing: sigma keeps growing with theta (eps (1 - theta)
                 # would turn it negative past theta = 1, which point parcels piled on a wall can reach)
                 stress[i, j, k, 0] = p_s * _power(theta, beta, whole) / max(theta_cp - theta,
                                                                          eps * (1.0 - min(theta, theta_cp)))
                 stress[i, j, k, 1] = max(theta - theta_cp, 0.0)
+                over += theta > theta_cp
+    return over
 
 
 @numba.njit(inline="always", **_JIT)
@@ -116,9 +122,10 @@ def _power(theta, beta, whole):
 def packing_force_on_faces(stress, state, spacing, periodic, fu, fv, fw):
     """-grad(f) / theta on the faces for the fields f of ``stress`` (:func:`cell_state`): the
     packing force (Pa/m) and, if the face stacks ``fu, fv, fw`` have two components, the
-    projection gradient (1/m); in one pass in memory order; zero where the face holds (almost)
-    no particles.
-    ``state[..., 0]`` is theta.
+    projection gradient (1/m); zero where the face holds (almost) no particles.
+    ``state[..., 0]`` is theta. One parallel pass over the x-rows of cells, each writing its
+    x-faces, y-faces and z-faces with selects, not jumps, in the innermost loop (2x faster),
+    the two cells of every face found once per row, column or face index (:func:`_face_cells`).
 
     On a wall face (non-periodic boundary) the wall carries the bed: the value of the first
     interior face is continued onto it where it points away from the wall, so that the parcels
@@ -126,46 +133,48 @@ def packing_force_on_faces(stress, state, spacing, periodic, fu, fv, fw):
     zero there left them held by the wall bounce alone, piling up in the wall cell far beyond
     close packing); a force towards the wall is zero (none acts through a wall)."""
     nx, ny, nz = stress.shape[:3]
+    hx, hy, hz = spacing[0], spacing[1], spacing[2]
     for face in prange(nx + 1):
         i = np.int64(face)       # a signed index, so that i - 1 stays an integer
-        for j in range(ny + 1):
-            for k in range(nz + 1):
-                for m in range(fu.shape[3]):
-                    if j < ny and k < nz:
-                        fu[i, j, k, m] = _face_force(stress, m, state, 0, i, j, k, spacing[0], periodic[0])
-                    if i < nx and k < nz:
-                        fv[i, j, k, m] = _face_force(stress, m, state, 1, i, j, k, spacing[1], periodic[1])
-                    if i < nx and j < ny:
-                        fw[i, j, k, m] = _face_force(stress, m, state, 2, i, j, k, spacing[2], periodic[2])
+        for m in range(fu.shape[3]):
+            lo, hi, wall, away, live = _face_cells(i, nx, periodic[0])
+            for j in range(ny):
+                for k in range(nz):
+                    fu[i, j, k, m] = _face_value(stress[lo, j, k, m], stress[hi, j, k, m], state[lo, j, k, 0],
+                                                 state[hi, j, k, 0], hx, wall, away, live)
+            if i < nx:
+                for j in range(ny + 1):
+                    lo, hi, wall, away, live = _face_cells(np.int64(j), ny, periodic[1])
+                    for k in range(nz):
+                        fv[i, j, k, m] = _face_value(stress[i, lo, k, m], stress[i, hi, k, m], state[i, lo, k, 0],
+                                                     state[i, hi, k, 0], hy, wall, away, live)
+                for j in range(ny):
+                    for k in range(nz + 1):
+                        lo, hi, wall, away, live = _face_cells(np.int64(k), nz, periodic[2])
+                        fw[i, j, k, m] = _face_value(stress[i, j, lo, m], stress[i, j, hi, m], state[i, j, lo, 0],
+                                                     state[i, j, hi, 0], hz, wall, away, live)
 
 
 @numba.njit(inline="always", **_JIT)
-def _face_force(stress, m, state, axis, i, j, k, h, periodic):
-    """The value of :func:`packing_force_on_faces` for ``stress[..., m]`` on the ``axis``-face
-    (i, j, k) (its index along ``axis`` is the face's, the other two the cell's)."""
-    n = stress.shape[axis]
-    f = i if axis == 0 else (j if axis == 1 else k)
+def _face_cells(f, n, periodic):
+    """Face ``f`` of ``n`` cells along one axis: the cells below and above the face whose gradient
+    is used (on a wall, the first interior face's), whether it is a wall face, the direction away
+    from that wall, and whether it has a gradient at all (not a wall face of a one-cell axis)."""
     wall = not periodic and (f == 0 or f == n)
-    inner = f if not wall else (1 if f == 0 else n - 1)    # the face whose gradient is used
+    inner = f if not wall else (1 if f == 0 else n - 1)
     lo = (inner - 1) % n if periodic else inner - 1
     hi = inner % n if periodic else inner
-    value = 0.0
-    if n > 1 or not wall:
-        if axis == 0:
-            s_lo, s_hi = stress[lo, j, k, m], stress[hi, j, k, m]
-            t_lo, t_hi = state[lo, j, k, 0], state[hi, j, k, 0]
-        elif axis == 1:
-            s_lo, s_hi = stress[i, lo, k, m], stress[i, hi, k, m]
-            t_lo, t_hi = state[i, lo, k, 0], state[i, hi, k, 0]
-        else:
-            s_lo, s_hi = stress[i, j, lo, m], stress[i, j, hi, m]
-            t_lo, t_hi = state[i, j, lo, 0], state[i, j, hi, 0]
-        t_face = 0.5 * (t_lo + t_hi)
-        value = -(s_hi - s_lo) / (h * t_face) if t_face > _SMALL else 0.0
-    away = 1.0 if f == 0 else -1.0                         # the direction away from a wall
-    if wall and value * away < 0.0:
-        value = 0.0
-    return value
+    return lo, hi, wall, 1.0 if f == 0 else -1.0, n > 1 or not wall
+
+
+@numba.njit(inline="always", **_JIT)
+def _face_value(s_lo, s_hi, t_lo, t_hi, h, wall, away, live):
+    """-(s_hi - s_lo) / (h theta_face) of :func:`packing_force_on_faces` on one face, zero for
+    theta_face <= _SMALL and, on a wall face, for a value towards the wall."""
+    t_face = 0.5 * (t_lo + t_hi)
+    value = -(s_hi - s_lo) / (h * max(t_face, _SMALL))      # without a branch: selected below
+    value = value if (live and t_face > _SMALL) else 0.0
+    return 0.0 if (wall and value * away < 0.0) else value
 
 
 @numba.njit(inline="always", **_JIT)
@@ -208,7 +217,10 @@ def _damp_and_isotropise(v, p, d, ident, state_at_particle, theta_cp, a_coef, dt
     keep = x / (x + 2.0)
     for c in range(3):
         v[p, c] += (state_at_particle[p, 1 + c] - v[p, c]) * keep
-    if isotropy and _hash_uniform(seed, ident, step, 0) < -np.expm1(-x):
+    # turn with probability 1 - e^-x <= x: a number u >= x needs no expm1 call (for x > 1e-10 the
+    # rounded -expm1(-x) stays below x, so the outcome is the same as comparing with it)
+    u = _hash_uniform(seed, ident, step, 0) if isotropy else 1.0
+    if isotropy and (u < x or x <= 1e-10) and u < -np.expm1(-x):
         f0 = v[p, 0] - state_at_particle[p, 1]
         f1 = v[p, 1] - state_at_particle[p, 2]
         f2 = v[p, 2] - state_at_particle[p, 3]
@@ -326,14 +338,13 @@ class MPPIC(CollisionModel):
         origin, spacing, shape, periodic = grid.as_arrays()
         plan = kernels.DepositionPlan(grid, x)
         parcel_moments(particles.v, particles.d, particles.rho, particles.weight, b["q"])
-        b["moments"].fill(0.0)
-        plan.scatter(grid, b["moments"], b["q"])
+        plan.scatter(grid, b["moments"], b["q"])     # zero: cell_state clears it after reading
         state, stress = b["state"], b["stress"]
-        cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent, self.close_packing,
-                   self.stress_floor, state, stress)
+        over_packed = cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent,
+                                 self.close_packing, self.stress_floor, state, stress)
         self.theta = state[..., 0]
         # the projection only where some cell is over-packed (its gather costs as much as the force's)
-        stack = 2 if stress[..., 1].max(initial=0.0) > 0.0 else 1
+        stack = 2 if over_packed else 1
         faces, face_at_particle = b["faces"][stack], b["face_at_particle"][stack]
         packing_force_on_faces(stress, state, spacing, periodic, *faces)
         kernels.gather(state, *faces, x, origin, spacing, shape, periodic, b["state_at_particle"], face_at_particle)
@@ -351,7 +362,7 @@ class MPPIC(CollisionModel):
         key = (n, grid.shape)
         if self._work_key != key:
             self._work_key = key
-            self._work = {"q": np.empty((n, 6)), "moments": np.empty(grid.shape + (6,)),
+            self._work = {"q": np.empty((n, 6)), "moments": np.zeros(grid.shape + (6,)),
                           "state": np.empty(grid.shape + (5,)), "stress": np.empty(grid.shape + (2,)),
                           "faces": {k: tuple(np.empty(kernels.face_shape(grid, a) + (k,)) for a in range(3))
                                     for k in (1, 2)},
