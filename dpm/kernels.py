@@ -117,13 +117,20 @@ def counting_sort(key, n_keys):
 def wrap_periodic(x, origin, spacing, shape, periodic):
     """Map positions into ``[origin, origin + shape * spacing)`` along periodic axes, in place."""
     for p in prange(x.shape[0]):
-        for a in range(3):
-            if periodic[a]:
-                length = shape[a] * spacing[a]
-                s = x[p, a] - origin[a]
-                if s < 0.0 or s >= length:   # rare: a particle crossed the seam this step
-                    s = s % length
-                    x[p, a] = origin[a] + (s if s < length else 0.0)
+        wrap_one(x, p, origin, spacing, shape, periodic)
+
+
+@numba.njit(inline="always", **_JIT)
+def wrap_one(x, p, origin, spacing, shape, periodic):
+    """:func:`wrap_periodic` of particle p alone, for kernels that move particles and wrap them in
+    the same pass."""
+    for a in range(3):
+        if periodic[a]:
+            length = shape[a] * spacing[a]
+            s = x[p, a] - origin[a]
+            if s < 0.0 or s >= length:   # rare: a particle crossed the seam this step
+                s = s % length
+                x[p, a] = origin[a] + (s if s < length else 0.0)
 
 
 # --- the trilinear (cloud-in-cell) kernel -----------------------------------------------------

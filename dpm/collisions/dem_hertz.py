@@ -300,14 +300,35 @@ def _carry_springs(ids, row_start, partner, old_index_of_id, old_row_start, old_
 
 @numba.njit(**_JIT_PAR)
 def _moved_beyond(x, x_ref, box, periodic, limit):
-    """Whether any particle has moved more than ``limit`` (m) since ``x_ref``; a parallel count,
-    checked every sub-step (a serial scan was 4% of a one-thread step and did not scale)."""
-    lim2 = limit * limit
+    """Whether any particle has moved more than ``limit`` (m) since ``x_ref``; a parallel count
+    (a serial scan was 4% of a one-thread step and did not scale)."""
     moved = 0
     for p in prange(x.shape[0]):
-        d0, d1, d2 = _separation(x_ref, p, x, p, box, periodic)
-        if d0 * d0 + d1 * d1 + d2 * d2 > lim2:
-            moved += 1
+        moved += _moved(x, x_ref, p, box, periodic, limit * limit)
+    return moved > 0
+
+
+@numba.njit(inline="always", **_JIT)
+def _moved(x, x_ref, p, box, periodic, lim2):
+    """1 if particle p is more than sqrt(lim2) (m) from its position in ``x_ref``, else 0."""
+    d0, d1, d2 = _separation(x_ref, p, x, p, box, periodic)
+    return 1 if d0 * d0 + d1 * d1 + d2 * d2 > lim2 else 0
+
+
+@numba.njit(**_JIT_PAR)
+def _move(x, v, uf, inv_tau, accel, mass, h, drag_sum, origin, spacing, shape, periodic, box, x_ref, limit):
+    """The end of a sub-step in one pass: the symplectic push of every sphere over ``h``
+    (:func:`dpm.kernels.push_one`, drag integrated exactly), its drag force (N) added to
+    ``drag_sum``, the periodic wrap (:func:`dpm.kernels.wrap_one`) and the Verlet list's check:
+    returns whether some sphere is now more than ``limit`` (m) from ``x_ref``."""
+    moved = 0
+    for p in prange(x.shape[0]):
+        phi1, phi2 = kernels._phi1_phi2(h * inv_tau[p])
+        for c in range(3):
+            drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2,
+                                                         h, False)
+        kernels.wrap_one(x, p, origin, spacing, shape, periodic)
+        moved += _moved(x, x_ref, p, box, periodic, limit * limit)
     return moved > 0
 
 
@@ -445,31 +466,36 @@ class HertzDEM(CollisionModel):
             return self._substep_loop(particles, grid, forcing, dt)
 
     def _substep_loop(self, particles, grid, forcing, dt):
+        """The sub-steps: contact forces, then one pass (:func:`_move`) that pushes, sums the
+        drag, wraps and tells whether the list is stale for the next sub-step."""
         n_sub, h = self.substeps(dt)
-        mass = particles.rho * particles.particle_volume
+        mass, radius = particles.rho * particles.particle_volume, particles.radius   # fixed within the step
         accel = np.empty((particles.n, 3))
-        drag, drag_sum = np.empty((particles.n, 3)), np.zeros((particles.n, 3))
+        drag_sum = np.zeros((particles.n, 3))
+        origin, spacing, shape, periodic = grid.as_arrays()
+        stale = self._stale(particles)
         for _ in range(n_sub):
-            if self._stale(particles):
+            if stale:
                 self._rebuild(particles, grid)
-            self.contact_accelerations(particles, mass, forcing.accel, h, accel)
-            kernels.push(particles.x, particles.v, forcing.uf, forcing.inv_tau, accel, mass, h, False, drag)
-            drag_sum += drag
-            particles.wrap_periodic(grid)
+            self.contact_accelerations(particles, mass, forcing.accel, h, accel, radius)
+            stale = _move(particles.x, particles.v, forcing.uf, forcing.inv_tau, accel, mass, h, drag_sum, origin,
+                          spacing, shape, periodic, self._box, self._x_built, 0.5 * self._skin_length)
         return drag_sum / n_sub
 
-    def contact_accelerations(self, particles, mass, accel_ext, h, accel):
+    def contact_accelerations(self, particles, mass, accel_ext, h, accel, radius=None):
         """Total acceleration (m/s^2) of every sphere from contacts plus ``accel_ext``, into
-        ``accel``; angular velocities advanced by the contact torques over ``h`` (s)."""
+        ``accel``; angular velocities advanced by the contact torques over ``h`` (s). ``radius``:
+        ``particles.radius``, if at hand."""
+        radius = particles.radius if radius is None else radius
         row_start, partner, tr_start, tr_pair, spring = self._list
         n_pairs = partner.shape[0]
         if self._pair_buffers[0].shape[0] != n_pairs:
             self._pair_buffers = (np.empty((n_pairs, 3)), np.empty((n_pairs, 3)))
         pair_force, pair_arm = self._pair_buffers
         box, periodic = self._box, self._periodic
-        pair_forces(particles.x, particles.v, particles.omega, particles.radius, mass, box, periodic,
+        pair_forces(particles.x, particles.v, particles.omega, radius, mass, box, periodic,
                     row_start, partner, spring, self.coef, h, pair_force, pair_arm)
-        gather_and_walls(particles.x, particles.v, particles.omega, particles.radius, mass, self.walls.packed,
+        gather_and_walls(particles.x, particles.v, particles.omega, radius, mass, self.walls.packed,
                          self._wall_spring, self.coef, h, row_start, tr_start, tr_pair, pair_force, pair_arm,
                          accel_ext, accel)
 
