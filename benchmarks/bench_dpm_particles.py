@@ -420,8 +420,16 @@ def write_outputs(rows, peers, bandwidth, prov):
               "passes into one gather and one scatter (stencils computed once), the four update "
               "kernels into one, the three face passes into one, an integer packing exponent by "
               "multiplication and no slab sort for cell-sorted parcels gave 1.5x on one core "
-              "(2.05e6 -> 3.1e6 particle-steps/s, profiled); the rest of the gap to 50x MPPICFoam is "
-              "the passes themselves and the work outside the kernels.",
+              "(2.05e6 -> 3.1e6 particle-steps/s, profiled). Then (A/B in one process, one thread, "
+              "1e5): the face pass without jumps in its inner loop (2.0 -> 0.9 ms), the moments cleared "
+              "and the over-packed cells counted inside the cell-state pass (1.1 -> 0.6 ms), no expm1 "
+              "where its result is known exactly, no index array for cell-sorted deposits: 1.05x on "
+              "the step, results bit-identical. Keeping each step's stencils in memory for all four "
+              "particle passes (tried, not kept) cost as much to write and read back as to recompute "
+              "(29.4 -> 29.0 ms). Of the update pass (~5 ms) the wall bounce, the damping with "
+              "isotropy and the packing limiter take ~1.5 ms each. The rest of the gap to 50x "
+              "MPPICFoam is the passes themselves: 12 fields gathered and 9 scattered a step at 4-7 ns "
+              "a field and a particle, and four stencil computations of ~13 ns.",
               "- Two threads (table above): the particle gathers, scatters and cell passes scale "
               "1.6-2.0x when profiled alone (the face pass 1.2x); the MPPIC step "
               + _scaling_text(scaling, "MPPIC") + " in this run, its serial part (slab binning, the "
@@ -435,7 +443,9 @@ def write_outputs(rows, peers, bandwidth, prov):
               "in one dependent chain), the gather over the transposed list ~17%, the push 7%, the "
               "Verlet displacement check 4%. Hoisting the row particle's loads, one R* and m* for "
               "equal spheres and folding the row sums into the pair pass changed nothing measurable "
-              "(tried, not kept); without fastmath the pair pass is 6% slower.",
+              "(tried, not kept); without fastmath the pair pass is 6% slower. The push, the drag sum, "
+              "the periodic wrap and the Verlet check are one pass after the forces (1.08x on the "
+              "step, bit-identical).",
               "- The bare push at 1e5 particles runs from cache (18 MB of arrays), hence more than the DRAM "
               "triad; at 1e6 it streams from memory.",
               "", "## Provenance", ""] + [f"- {k}: {v}" for k, v in prov.items()]
