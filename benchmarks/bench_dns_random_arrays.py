@@ -8,10 +8,11 @@ go to ``--work`` and a re-run keeps every record already there (resume after a k
 report can be rebuilt from the records alone (``--report-only``).
 
 Writes benchmarks/dns_random_arrays.{md,csv} and benchmarks/dns_random_arrays_fig/fig2_newtonian.png
-(and dns_random_arrays_table.csv, the closure table of the main series ``ns24``).
+(and dns_random_arrays_table.csv, the closure table of the main series ``seed_ns``: the seed's ns
+at each phi in a periodic cube of the seed's volume, 40a x 8a x 8a, side 13.7a).
 
 Run, one series at a time (hours for the full set on 2 cores):
-    .venv/bin/python benchmarks/bench_dns_random_arrays.py --series ns24 --phi 0.04 0.08 0.12 0.16 0.2 --seeds 1-8
+    .venv/bin/python benchmarks/bench_dns_random_arrays.py --series seed_ns --seeds 1-5
     .venv/bin/python benchmarks/bench_dns_random_arrays.py --report-only
 """
 from __future__ import annotations
@@ -46,6 +47,8 @@ SERIES = {
     "duct": lambda phi, seed, gap: {"kind": "duct", "phi": phi, "seed": seed, "H": 8.0, "L": 40.0,
                                     "TL": 120.0, "gap": gap},
 }
+#: The series whose table goes to dns_random_arrays_table.csv (closure/ format).
+MAIN_SERIES = "seed_ns"
 SERIES_TEXT = {
     "seed_ns": "periodic cube holding the seed's ns (Table 1)",
     "ns24": "periodic cube, ns = 24",
@@ -179,10 +182,11 @@ def report(work: Path) -> None:
             writer = csv.DictWriter(fh, fieldnames=list(csv_rows[0]), lineterminator="\n")
             writer.writeheader()
             writer.writerows(csv_rows)
-    main_rows = [r for r in csv_rows if r["series"] == "ns24"]
+    main_rows = [r for r in csv_rows if r["series"] == MAIN_SERIES]
     if main_rows:  # the closure table format (closure/table.py) of the main series
         with open(HERE / "dns_random_arrays_table.csv", "w", newline="") as fh:
-            fh.write("# fem_dns closure table: random periodic arrays, ns = 24, h_sphere = 0.3a; <F> (seed Eq. 6) "
+            fh.write(f"# fem_dns closure table: random periodic arrays, series {MAIN_SERIES} "
+                     f"({SERIES_TEXT[MAIN_SERIES]}), h_sphere = 0.3a; <F> (seed Eq. 6) "
                      "mean over nc configurations, std_err by seed Eq. 7\nphi,Wi,F,std_err,rel_std_err,nc,beta\n")
             for r in main_rows:
                 fh.write(f"{r['phi']:g},0,{r['F']:.6g},{r['std_err']:.6g},{r['std_err'] / r['F']:.6g},{r['nc']},1\n")

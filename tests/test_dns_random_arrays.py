@@ -5,7 +5,8 @@ Two sizes. ns = 8 (box 5.5a), three configurations, exercises the sweep, the Eq.
 table at CI cost; its scatter is large (<F> = 4.60, 4.37, 5.47), so its check is statistical.
 ns = 48 (box 10a), one configuration (seed 1, <F> = 4.141), is the physics check: the 24-sphere
 box (8a) is too small, <F> 13% above van der Hoef (4.74 +- 0.10 over 6 configurations), while
-48 spheres give 4.21 +- 0.04 and 122 spheres 4.49 +- 0.11 (benchmarks/dns_random_arrays.md).
+48 spheres give 4.21 +- 0.04 (nc 3) and 122 spheres 4.47 +- 0.07 (nc 5;
+benchmarks/dns_random_arrays.md).
 Larger-box configurations scatter by 1.5-4%, so this one must lie within 5% of the fit; the
 24-sphere configurations (4.38-5.05) mostly would not, nor would a drag error of that size.
 """
