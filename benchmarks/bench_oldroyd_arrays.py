@@ -39,7 +39,8 @@ CSV_PATH = HERE / "oldroyd_arrays.csv"
 def _records_summary(result):
     rows = []
     for r in result["viscoelastic"]["records"]:
-        newton = [h for h in r["history"] if h["kind"] == "steady_newton"]
+        # a Wi restored from a checkpoint keeps its counts but not its history
+        newton = [h for h in r.get("history", []) if h["kind"] == "steady_newton"]
         rows.append({"Wi": r["Wi"], "K": r["F"], "method": r["method"],
                      "newton_iterations": r["newton_iterations"], "pseudo_steps": r["pseudo_steps"],
                      "linear_solves": r["linear_solves"], "ksp_iterations": r["ksp_iterations"],
