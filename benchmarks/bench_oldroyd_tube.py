@@ -6,9 +6,11 @@ Parts (each resumable, raw records in benchmarks/work/oldroyd_tube/):
            then 1.25, 1.5, 1.75, 2, 2.5, 3, 3.5, 4 until continuation stops (where and why recorded)
     mesh   K at Wi = 0.6 and at the highest Wi of the sweep on h_sphere = 0.1, 0.07, 0.05 (the
            h = 0.07 values are the sweep's: same mesh, same continuation branch)
+    coarse K(Wi) / K_N for beta = 0.5 on h_sphere = 0.4, 0.3, 0.2, 0.1: how a coarse mesh biases
+           the drag ratio (the 3D arrays run at h_sphere 0.3-0.5)
     report benchmarks/oldroyd_tube.md, .csv, .png from the records
 
-    .venv/bin/python benchmarks/bench_oldroyd_tube.py [--part all|sweep|mesh|report] [--beta 0.59]
+    .venv/bin/python benchmarks/bench_oldroyd_tube.py [--part all|sweep|mesh|coarse|report] [--beta 0.59]
 
 K = F_x / (6 pi eta_0 a U); Newtonian reference 5.947 (Bohlin; Haberman & Sayre).
 """
@@ -38,6 +40,8 @@ SWEEP_H = 0.07
 MESH_HS = (0.1, 0.07, 0.05)
 LOW_WI = [round(0.1 * k, 1) for k in range(1, 11)]
 HIGH_WI = [1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 3.5, 4.0]
+COARSE_HS = (0.4, 0.3, 0.2, 0.1)
+COARSE_WI = [0.25, 0.5, 1.0, 1.5, 2.0, 2.5]
 K_NEWTONIAN = 5.947
 
 
@@ -112,6 +116,42 @@ def part_mesh(betas):
             atomic_write_json(target, provenance(part="mesh", wi_max_sweep=wi_max, **out))
 
 
+def part_coarse(beta=0.5):
+    for h in COARSE_HS:
+        target = WORK / f"coarse_{beta}_{h}.json"
+        if not target.exists():
+            print(f"coarse beta = {beta}, h_sphere = {h}")
+            atomic_write_json(target, provenance(part="coarse", **solve_path(h, beta, COARSE_WI,
+                                                                               f"coarse_{beta}_{h}")))
+
+
+def coarse_report(beta=0.5):
+    """Markdown lines and CSV rows: K(Wi) / K_N of the coarse meshes, the last row the finest."""
+    runs = sorted((json.loads(p.read_text()) for p in WORK.glob(f"coarse_{beta}_*.json")),
+                  key=lambda m: -m["h"])
+    if not runs:
+        return [], []
+    md = [f"### Coarse meshes: the bias of K(Wi) / K_N, beta = {beta}", "",
+          "The 3D periodic arrays run at h_sphere 0.3-0.5 a. On the axisymmetric tube (a 2D mesh, "
+          "finer than a 3D one of the same h) these sizes put the drag ratio below the finest mesh's "
+          "at every Wi: by 1.5-3.5% at Wi 0.5 (h 0.3-0.4), and at Wi 2.5 by anything from 0.5% to 7%, "
+          "not monotone in h. A coarse mesh biases the ratio low and makes its Wi trend unreliable "
+          "at high Wi.", "",
+          "| h_sphere | dofs | K_N | " + " | ".join(f"K/K_N (Wi={w:g})" for w in COARSE_WI) + " |",
+          "|---|---|---|" + "---|" * len(COARSE_WI)]
+    for m in runs:
+        ratio = {r["Wi"]: r["F"] / m["K_newtonian"] for r in m["records"]}
+        md.append(f"| {m['h']} | {m['dofs']} | {m['K_newtonian']:.4f} | " +
+                  " | ".join(f"{ratio[w]:.4f}" if w in ratio else "-" for w in COARSE_WI) + " |")
+    rows = [{"part": "coarse", "beta": beta, "h_sphere": m["h"], "dofs": m["dofs"], "Wi": r["Wi"],
+             "K": r["F"], "method": r["method"], "newton_iterations": r["newton_iterations"],
+             "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"], "wall_time_s": r["wall_time_s"]}
+            for m in runs for r in [{"Wi": 0.0, "F": m["K_newtonian"], "method": "stokes",
+                                     "newton_iterations": "", "conformation": {"c_max_eigenvalue": 1},
+                                     "wall_time_s": ""}] + m["records"]]
+    return md + [""], rows
+
+
 def part_report():
     import matplotlib
     matplotlib.use("Agg")
@@ -175,6 +215,9 @@ def part_report():
                     ax_m.plot([p[0] for p in pts], [p[1] for p in pts], "s-",
                               label=f"beta = {beta}, Wi = {w:g}")
             md.append("")
+    coarse_md, coarse_rows = coarse_report()
+    md += coarse_md
+    rows += coarse_rows
     ax_k.axhline(K_NEWTONIAN, color="k", lw=0.6, ls=":", label="Newtonian 5.947")
     ax_k.set_xlabel("Wi = lambda U / a")
     ax_k.set_ylabel("K = F / (6 pi eta_0 a U)")
@@ -197,7 +240,7 @@ def part_report():
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["all", "sweep", "mesh", "report"], default="all")
+    parser.add_argument("--part", choices=["all", "sweep", "mesh", "coarse", "report"], default="all")
     parser.add_argument("--beta", type=float, action="append", help="default: 0.59 and 0.5")
     args = parser.parse_args(argv)
     betas = tuple(args.beta) if args.beta else BETAS
@@ -206,6 +249,8 @@ def main(argv=None):
         part_sweep(betas)
     if args.part in ("all", "mesh"):
         part_mesh(betas)
+    if args.part in ("all", "coarse"):
+        part_coarse()
     if args.part in ("all", "report"):
         part_report()
 
