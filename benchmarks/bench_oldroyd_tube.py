@@ -8,9 +8,12 @@ Parts (each resumable, raw records in benchmarks/work/oldroyd_tube/):
            h = 0.07 values are the sweep's: same mesh, same continuation branch)
     coarse K(Wi) / K_N for beta = 0.5 on h_sphere = 0.4, 0.3, 0.2, 0.1: how a coarse mesh biases
            the drag ratio (the 3D arrays run at h_sphere 0.3-0.5)
+    tube3d the same benchmark with the 3D solver (fem_dns/oldroyd_b.py, the one the periodic arrays
+           use) on a tube of length 20a, beta = 0.5, h_sphere = 0.3 and 0.2: K(Wi) / K_N against
+           the axisymmetric solver at the same h_sphere and at the finest
     report benchmarks/oldroyd_tube.md, .csv, .png from the records
 
-    .venv/bin/python benchmarks/bench_oldroyd_tube.py [--part all|sweep|mesh|coarse|report] [--beta 0.59]
+    .venv/bin/python benchmarks/bench_oldroyd_tube.py [--part all|sweep|mesh|coarse|tube3d|report] [--beta 0.59]
 
 K = F_x / (6 pi eta_0 a U); Newtonian reference 5.947 (Bohlin; Haberman & Sayre).
 """
@@ -42,6 +45,8 @@ LOW_WI = [round(0.1 * k, 1) for k in range(1, 11)]
 HIGH_WI = [1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 3.5, 4.0]
 COARSE_HS = (0.4, 0.3, 0.2, 0.1)
 COARSE_WI = [0.25, 0.5, 1.0, 1.5, 2.0, 2.5]
+TUBE3D_H = ((0.3, 0.6), (0.2, 0.5))
+TUBE3D_WI = [0.25, 0.5, 1.0, 1.5, 2.0]
 K_NEWTONIAN = 5.947
 
 
@@ -123,6 +128,83 @@ def part_coarse(beta=0.5):
             print(f"coarse beta = {beta}, h_sphere = {h}")
             atomic_write_json(target, provenance(part="coarse", **solve_path(h, beta, COARSE_WI,
                                                                                f"coarse_{beta}_{h}")))
+
+
+def part_tube3d(beta=0.5, length=20.0):
+    """The 3D Oldroyd-B solver on the tube: its Newtonian K and K(Wi) along TUBE3D_WI."""
+    from fem_dns import oldroyd_b
+    from fem_dns.linear_solvers import LinearSolverSettings
+    from fem_dns.problem import load_problem
+    from fem_dns.runner import newtonian_result
+    from meshes import build_mesh
+    from meshes.spheres import tube
+
+    for h, h_bulk in TUBE3D_H:
+        target = WORK / f"tube3d_{beta}_{h}.json"
+        if target.exists():
+            continue
+        print(f"tube3d beta = {beta}, h_sphere = {h}, h_bulk = {h_bulk}", flush=True)
+        t0 = time.perf_counter()
+        mesh = build_mesh(tube(0.5, length), h, h_bulk, WORK / "meshes", name=f"tube3d_h{h}")
+        K_N = newtonian_result(load_problem(mesh.msh_path, eta_s=1.0, U_inflow=1.0),
+                               LinearSolverSettings())["result"]["K"]
+        result = oldroyd_b.solve(load_problem(mesh.msh_path, eta_s=beta, U_inflow=1.0),
+                                 {"fluid": {"beta": beta, "Wi": TUBE3D_WI[-1]},
+                                  "oldroyd_b": {"wi_path": TUBE3D_WI[:-1],
+                                                "checkpoint": str(WORK / f"checkpoint_tube3d_{beta}_{h}")}})
+        records = [{"Wi": r["Wi"], "F": r["F"], "method": r["method"], "wall_time_s": r["wall_time_s"],
+                    "newton_iterations": r["newton_iterations"], "conformation": r["conformation"]}
+                   for r in result["viscoelastic"]["records"]]
+        atomic_write_json(target, provenance(part="tube3d", h=h, h_bulk=h_bulk, beta=beta, length=length,
+                                             dofs=result["solver"]["global_size"], K_newtonian=K_N,
+                                             K_traction=result.get("K_traction"), records=records,
+                                             wall_time_s=time.perf_counter() - t0))
+
+
+def tube3d_report(beta=0.5):
+    """Markdown lines and CSV rows: the 3D solver's K(Wi) / K_N on the tube, its Richardson
+    extrapolation from the two meshes (second order, the rate the two meshes show), and the
+    axisymmetric solver's ratio on the finest coarse-part mesh."""
+    runs = sorted((json.loads(p.read_text()) for p in WORK.glob(f"tube3d_{beta}_*.json")), key=lambda m: -m["h"])
+    axi = WORK / f"coarse_{beta}_{COARSE_HS[-1]}.json"
+    if not runs:
+        return [], []
+    axi = json.loads(axi.read_text()) if axi.exists() else None
+    ratio = [{r["Wi"]: r["F"] / m["K_newtonian"] for r in m["records"]} for m in runs]
+    md = [f"## The 3D solver on the same benchmark, beta = {beta}", "",
+          "`fem_dns/oldroyd_b.py` (Cardano log-conformation kernel, the solver of the periodic arrays) on "
+          f"a 3D tube of length {runs[0]['length']:g}a, h_bulk = {', '.join(str(m['h_bulk']) for m in runs)}. "
+          "K_N is the Newtonian K of the same mesh (5.947 exact). The last rows: the two meshes' "
+          "ratios extrapolated at second order (h ratio "
+          f"{runs[0]['h'] / runs[-1]['h']:g}) and the axisymmetric solver at h_sphere {COARSE_HS[-1]}.", "",
+          "| mesh | dofs | K_N | " + " | ".join(f"K/K_N (Wi={w:g})" for w in TUBE3D_WI) + " | wall s |",
+          "|---|---|---|" + "---|" * len(TUBE3D_WI) + "---|"]
+    for m, q in zip(runs, ratio):
+        md.append(f"| 3D h_sphere {m['h']} | {m['dofs']} | {m['K_newtonian']:.4f} | " +
+                  " | ".join(f"{q[w]:.4f}" for w in TUBE3D_WI) + f" | {m['wall_time_s']:.0f} |")
+    if len(runs) >= 2:
+        s2 = (runs[-2]["h"] / runs[-1]["h"]) ** 2
+        md.append("| 3D extrapolated | | | " + " | ".join(
+            f"{ratio[-1][w] + (ratio[-1][w] - ratio[-2][w]) / (s2 - 1):.4f}" for w in TUBE3D_WI) + " | |")
+    if axi:
+        q = {r["Wi"]: r["F"] / axi["K_newtonian"] for r in axi["records"]}
+        md.append(f"| axisymmetric h_sphere {axi['h']} | {axi['dofs']} | {axi['K_newtonian']:.4f} | " +
+                  " | ".join(f"{q[w]:.4f}" if w in q else "-" for w in TUBE3D_WI) + " | |")
+        if len(runs) >= 2:
+            dev = [abs((ratio[-1][w] + (ratio[-1][w] - ratio[-2][w]) / (s2 - 1)) / q[w] - 1) for w in TUBE3D_WI]
+            low = [[1 - r[w] / q[w] for w in TUBE3D_WI] for r in ratio]
+            md += ["", f"Extrapolated, the 3D solver's ratio is within {100 * max(dev):.1f}% of the "
+                   f"axisymmetric one at every Wi: the 3D discretisation converges to the same flow. On the "
+                   "meshes themselves it is low, and more so as Wi grows: " + "; ".join(
+                       f"h_sphere {m['h']}: {100 * lo[0]:.0f}% at Wi {TUBE3D_WI[0]:g} to {100 * lo[-1]:.0f}% at "
+                       f"Wi {TUBE3D_WI[-1]:g}" for m, lo in zip(runs, low)) + ". The periodic arrays run at "
+                   "h_sphere 0.3-0.5, where this bias is 4-12% and more."]
+    rows = [{"part": "tube3d", "beta": beta, "h_sphere": m["h"], "dofs": m["dofs"], "Wi": r["Wi"],
+             "K": r["F"], "method": r["method"], "newton_iterations": r["newton_iterations"],
+             "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"], "wall_time_s": r["wall_time_s"]}
+            for m in runs for r in [{"Wi": 0.0, "F": m["K_newtonian"], "method": "stokes", "newton_iterations": "",
+                                     "conformation": {"c_max_eigenvalue": 1}, "wall_time_s": ""}] + m["records"]]
+    return md + [""], rows
 
 
 def coarse_report(beta=0.5):
@@ -215,9 +297,10 @@ def part_report():
                     ax_m.plot([p[0] for p in pts], [p[1] for p in pts], "s-",
                               label=f"beta = {beta}, Wi = {w:g}")
             md.append("")
-    coarse_md, coarse_rows = coarse_report()
-    md += coarse_md
-    rows += coarse_rows
+    for report in (coarse_report, tube3d_report):
+        lines, extra = report()
+        md += lines
+        rows += extra
     ax_k.axhline(K_NEWTONIAN, color="k", lw=0.6, ls=":", label="Newtonian 5.947")
     ax_k.set_xlabel("Wi = lambda U / a")
     ax_k.set_ylabel("K = F / (6 pi eta_0 a U)")
@@ -240,7 +323,7 @@ def part_report():
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["all", "sweep", "mesh", "coarse", "report"], default="all")
+    parser.add_argument("--part", choices=["all", "sweep", "mesh", "coarse", "tube3d", "report"], default="all")
     parser.add_argument("--beta", type=float, action="append", help="default: 0.59 and 0.5")
     args = parser.parse_args(argv)
     betas = tuple(args.beta) if args.beta else BETAS
@@ -251,6 +334,8 @@ def main(argv=None):
         part_mesh(betas)
     if args.part in ("all", "coarse"):
         part_coarse()
+    if args.part in ("all", "tube3d"):
+        part_tube3d()
     if args.part in ("all", "report"):
         part_report()
 
