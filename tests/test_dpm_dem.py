@@ -1,5 +1,6 @@
 """Hertz-Mindlin DEM: impacts against Hertz theory and the restitution it was given, Coulomb
 sliding, a poured bed's packing fraction, and the rejection of unusable input."""
+import numba
 import numpy as np
 import pytest
 
@@ -187,3 +188,38 @@ def test_wall_distances_and_normals():
         make_walls([{"type": "sphere"}])
     with pytest.raises(ValueError, match="cylinder radius must be > 0 m"):
         make_walls([{"type": "cylinder", "point": [0, 0, 0], "axis": [0, 0, 1], "radius": 0.0}])
+
+
+@pytest.mark.unit
+def test_same_answer_on_any_thread_count():
+    """The pair pass is vectorised over pairs and its pairs are shared out between threads at any
+    index: a jostled, overlapping bed of > 20000 spheres (parallel kernels) must come out bit-identical
+    on one thread and on all of them."""
+    d, n_side, layers = 2 * R, 30, 24
+    width = n_side * 0.99 * d
+    grid = Grid((0, 0, 0), (width, width, 2 * layers * d), (1, 1, 1), periodic=(True, True, False))
+    lattice = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side), np.arange(layers), indexing="ij"),
+                       -1).reshape(-1, 3)
+    rng = np.random.default_rng(5)
+    x0 = (lattice + 0.5) * 0.99 * d + rng.uniform(-0.003, 0.003, lattice.shape) * d   # 0.4-1.6% overlaps
+    v0, omega0 = rng.normal(scale=0.01, size=x0.shape), rng.normal(scale=20.0, size=x0.shape)
+
+    def run(threads):
+        p = Particles(x0.copy(), d=d, rho=RHO, v=v0.copy())
+        p.omega[:] = omega0
+        model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, poisson_ratio=NU, restitution=0.7,
+                                     friction=0.3, impact_velocity=0.1)
+        gravity = ParticleForcing.still(p.n, (0.0, 0.0, -9.81))
+        saved = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            model.prepare(p, grid, 1e-4)
+            model.advance(p, grid, gravity, 10 * model.largest_stable_step)
+        finally:
+            numba.set_num_threads(saved)
+        return p
+    one, two = run(1), run(numba.config.NUMBA_NUM_THREADS)
+    assert one.n > 20000 and np.any(one.omega != omega0)
+    np.testing.assert_array_equal(one.x, two.x)
+    np.testing.assert_array_equal(one.v, two.v)
+    np.testing.assert_array_equal(one.omega, two.omega)
