@@ -213,26 +213,46 @@ def slab_bins(x, origin, spacing, shape, periodic):
     nothing to allocate); ``colourable`` is false when the slabs cannot be split into two
     conflict-free colours (fewer than two slabs, or an odd number of slabs along a periodic x),
     and deposition then runs the slabs one after another.
+
+    Every parcel's slab is computed once. Up to the first parcel in a lower slab than the one
+    before, the slabs are only counted (those parcels are in slab order: their rows follow from
+    the counts); from there on they are also kept, for the placement pass of the counting sort.
     """
+    n = x.shape[0]
     n_slab = (shape[0] + 1) // 2
     start = np.zeros(n_slab + 2, np.int64)
-    descents = 0            # parcels in a lower slab than the one before (none: sorted by cell, x-major)
-    previous = 0
-    for p in range(x.shape[0]):     # one pass: slab counts and the order check, nothing stored
-        s = _slab(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
+    first_descent, previous = 0, 0
+    while first_descent < n:            # while in slab order: count, store nothing
+        s = _slab(x[first_descent, 0], origin[0], spacing[0], shape[0], periodic[0])
+        if s < previous:
+            break
         start[s + 1] += 1
-        descents += s < previous
         previous = s
-    if descents == 0:       # the stable sort is the identity: only the slab starts are needed
-        order = np.empty(0, np.int64)
+        first_descent += 1
+    colourable = n_slab >= 2 and not (periodic[0] and (shape[0] % 4 != 0))
+    if first_descent == n:              # the stable sort is the identity
         for s in range(n_slab + 1):
             start[s + 1] += start[s]
-    else:
-        slab = np.empty(x.shape[0], np.int64)
-        for p in range(x.shape[0]):
-            slab[p] = _slab(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
-        order, start = counting_sort(slab, n_slab)
-    colourable = n_slab >= 2 and not (periodic[0] and (shape[0] % 4 != 0))
+        return np.empty(0, np.int64), start, colourable
+    counts_before = start.copy()
+    later = np.empty(n - first_descent, np.int64)     # slabs from the first descent on
+    for r in range(n - first_descent):
+        s = _slab(x[first_descent + r, 0], origin[0], spacing[0], shape[0], periodic[0])
+        later[r] = s
+        start[s + 1] += 1
+    for s in range(n_slab + 1):
+        start[s + 1] += start[s]
+    order = np.empty(n, np.int64)
+    free = start.copy()                 # the next row of each slab
+    p = 0
+    for s in range(n_slab):
+        for _ in range(counts_before[s + 1]):
+            order[free[s]] = p
+            free[s] += 1
+            p += 1
+    for r in range(n - first_descent):
+        order[free[later[r]]] = first_descent + r
+        free[later[r]] += 1
     return order, start, colourable
 
 

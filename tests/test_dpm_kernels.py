@@ -178,3 +178,34 @@ def test_particles_validate_and_count():
     assert p.remove(p.ids % 2 == 1) == 2
     assert p.ids.tolist() == [0, 2, 4] and p.weight.tolist() == [1, 1, 4]
     assert p.parcel_volume[2] == pytest.approx(4 * np.pi / 6 * 8e-9)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("case", ["sorted", "a few out of order", "shuffled", "descent at the second parcel",
+                                  "descent at the last parcel", "outside the box"])
+def test_slab_bins_is_the_stable_sort_by_slab(case):
+    """The slab binning equals numpy's stable argsort of floor(x / h) // 2 (clamped to the box),
+    and reports the identity as an empty order."""
+    rng = np.random.default_rng(2)
+    grid = Grid((0, 0, 0), (1.0, 1.0, 1.0), (9, 2, 2))
+    x = rng.random((500, 3)) * 9
+    x[:, 0] = np.sort(x[:, 0])
+    if case == "a few out of order":
+        x[100:110, 0] = rng.random(10) * 9
+    elif case == "shuffled":
+        rng.shuffle(x[:, 0])
+    elif case == "descent at the second parcel":
+        x[0, 0] = 8.5
+    elif case == "descent at the last parcel":
+        x[-1, 0] = 0.1
+    elif case == "outside the box":
+        x[:, 0] = rng.uniform(-3, 12, 500)
+    order, start, colourable = kernels.slab_bins(x, *grid.as_arrays())
+    slab = np.clip(np.floor(x[:, 0]).astype(int), 0, 8) // 2
+    expected = np.argsort(slab, kind="stable")
+    if case == "sorted":
+        assert order.shape == (0,)
+        order = np.arange(500)
+    np.testing.assert_array_equal(order, expected)
+    np.testing.assert_array_equal(start[:-1], np.searchsorted(slab[expected], np.arange(6)))
+    assert start[-1] == 500 and colourable
