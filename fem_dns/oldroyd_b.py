@@ -25,13 +25,15 @@ Case options, table ``[oldroyd_b]`` (all optional):
     newton_max_iterations         iterations of the steady Newton solve (default 25)
     pseudo_newton_max_iterations  iterations per pseudo-time step (default 8): a step that needs
                       more is taken as too long
+    krylov_max_iterations  FGMRES iteration limit of the fieldsplit solver (default 400); a solve
+                      that reaches it fails the Newton solve it belongs to (which then falls back)
     linear_solver     "fieldsplit" (default: FGMRES + block preconditioner) or "mumps"
                       (``linear_solvers.viscoelastic_ksp``; MUMPS took 35-55 s per factorisation of a
                       15k-unknown simple cubic cell here, the fieldsplit solve 1.7 s)
 """
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 import time
 
 import numpy as np
@@ -46,13 +48,14 @@ from fem_dns.linear_solvers import VISCOELASTIC_METHODS, ViscoelasticLinearSetti
 from fem_dns.periodic import periodic_constraint
 from fem_dns.viscoelastic_forms import (Geometry, Parameters, conformation_spectrum, measure,
                                         mixed_element, oldroyd_b_residual, polymer_stress_of)
-from fem_dns.viscoelastic_newton import NewtonSettings, ScalarConstraint
+from fem_dns.viscoelastic_newton import ScalarConstraint
 from fem_dns.viscoelastic_output import polymer_fields
 from meshes import tags
 
 GEOMETRY = Geometry("3d")
 OPTIONS = {"wi_path": list, "checkpoint": str, "max_pseudo_steps": int, "linear_solver": str,
-           "dt_initial": (int, float), "newton_max_iterations": int, "pseudo_newton_max_iterations": int}
+           "dt_initial": (int, float), "newton_max_iterations": int, "pseudo_newton_max_iterations": int,
+           "krylov_max_iterations": int}
 
 
 class OldroydBInputError(DnsError):
@@ -77,7 +80,8 @@ def validate_options(options: dict | None) -> dict:
         if not isinstance(value, wanted) or isinstance(value, bool):
             name = "number" if isinstance(wanted, tuple) else wanted.__name__
             raise OldroydBInputError(f"[oldroyd_b] {key} must be a {name}, got {value!r}")
-    for key in ("max_pseudo_steps", "newton_max_iterations", "pseudo_newton_max_iterations"):
+    for key in ("max_pseudo_steps", "newton_max_iterations", "pseudo_newton_max_iterations",
+                "krylov_max_iterations"):
         if key in options and options[key] < 1:
             raise OldroydBInputError(f"[oldroyd_b] {key} must be >= 1, got {options[key]}")
     if "dt_initial" in options and not options["dt_initial"] > 0:
@@ -163,14 +167,15 @@ def solve(problem, case: dict, log=print) -> dict:
                                 lambda: conformation_spectrum(state, GEOMETRY, domain.comm), mpc=mpc,
                                 constraint=constraint)
     linear = ViscoelasticLinearSettings(method=options.get("linear_solver", "fieldsplit"))
+    linear = replace(linear, max_it=options.get("krylov_max_iterations", linear.max_it))
     defaults = SteadyStateSettings()
     settings = SteadyStateSettings(
         max_pseudo_steps=options.get("max_pseudo_steps", defaults.max_pseudo_steps),
         dt_initial=float(options.get("dt_initial", defaults.dt_initial)),
-        newton=NewtonSettings(max_iterations=options.get("newton_max_iterations",
-                                                         defaults.newton.max_iterations)),
-        pseudo_newton=NewtonSettings(max_iterations=options.get("pseudo_newton_max_iterations",
-                                                                defaults.pseudo_newton.max_iterations)),
+        newton=replace(defaults.newton, max_iterations=options.get("newton_max_iterations",
+                                                                    defaults.newton.max_iterations)),
+        pseudo_newton=replace(defaults.pseudo_newton, max_iterations=options.get(
+            "pseudo_newton_max_iterations", defaults.pseudo_newton.max_iterations)),
         linear=linear)
     solver = SteadyStateSolver(system, settings, log)
     path = [float(w) for w in options.get("wi_path", [])]

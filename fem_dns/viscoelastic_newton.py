@@ -25,6 +25,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from fem_dns.errors import SolverDivergedError
 from fem_dns.linear_solvers import ViscoelasticLinearSettings, checked_solve, viscoelastic_ksp
 from fem_dns.stokes import _field_index_sets
 
@@ -80,8 +81,9 @@ class MonolithicNewton:
     box) the systems are assembled on the constrained space and the slaves back-substituted.
     With a ``ScalarConstraint`` the norm watched is sqrt(||F||^2 + (ell(w) - target)^2).
     ``linear`` chooses MUMPS or the fieldsplit Krylov solver (``linear_solvers``); every linear
-    solve's iterations and converged reason are kept in ``linear_log``, and a diverged one raises
-    ``SolverDivergedError``.
+    solve's iterations and converged reason are kept in ``linear_log``. A diverged one
+    (``SolverDivergedError``) ends the solve as not converged, with the state restored: the caller
+    falls back (steady Newton to pseudo-time, a pseudo-time step to a shorter one), never uses it.
     """
 
     def __init__(self, F, J, state: fem.Function, bcs, settings: NewtonSettings | None = None,
@@ -230,7 +232,11 @@ class MonolithicNewton:
             if norm <= threshold:
                 report.converged, report.iterations = True, it - 1
                 return report
-            self._newton_direction()
+            try:
+                self._newton_direction()
+            except SolverDivergedError as err:  # the KSP's reason is the same on every rank
+                report.reason = f"linear solve failed at iteration {it}: {err}"
+                break
             if not comm.allreduce(bool(np.all(np.isfinite(self.dx.array_r))), op=MPI.LAND):
                 report.reason = f"linear solve gave a non-finite update at iteration {it}"
                 break

@@ -124,3 +124,24 @@ def test_unreachable_wi_says_where_continuation_stopped():
     assert info.value.last_converged_wi == 0.0
     assert info.value.records == []
     assert np.all(np.isfinite(channel.state.x.array))
+
+
+@pytest.mark.verification
+def test_diverged_linear_solve_is_a_failed_newton_solve_not_a_crash():
+    """A Krylov solve that stops at its iteration limit (here 2 FGMRES iterations, far too few)
+    must end the Newton solve as not converged and leave the state as it was, so that steady
+    Newton falls back to pseudo-time and each pseudo-time step is rejected in turn: the Wi is
+    reported as not reached, with the linear failure as the reason, and nothing is kept."""
+    from fem_dns.linear_solvers import ViscoelasticLinearSettings
+
+    channel = PoiseuilleChannel(8, beta=0.5, Wi=1.0)
+    start = channel.state.x.array.copy()
+    settings = SteadyStateSettings(linear=ViscoelasticLinearSettings(method="fieldsplit", max_it=2))
+    record = SteadyStateSolver(channel.system, settings, log=quiet).solve_at(1.0)
+    history = record["history"]
+    assert not record["converged"] and "F" not in record
+    assert history[0]["kind"] == "steady_newton" and "linear solve failed" in history[0]["reason"]
+    rejected = [h for h in history if h["kind"] == "pseudo_step_rejected"]
+    assert rejected and all("DIVERGED_MAX_IT" in h["reason"] for h in rejected)
+    assert "dt_min" in record["reason"]
+    assert np.array_equal(channel.state.x.array, start)
