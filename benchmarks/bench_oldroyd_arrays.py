@@ -1,17 +1,21 @@
 """Oldroyd-B (beta = 0.5) through periodic sphere arrays: the 3D solver's linear solvers and the
 drag against Wi.
 
-Two parts, each a worker run writing one JSON under benchmarks/work/oldroyd_arrays/:
+Parts, each a worker run writing one JSON under benchmarks/work/oldroyd_arrays/:
 
 - ``solvers``: simple cubic cell, c = 0.2, coarse mesh; the same continuation (Wi = 0.01, 0.5)
   with MUMPS and with the fieldsplit FGMRES solver (fem_dns.linear_solvers.viscoelastic_ksp):
   K, Newton residual histories, Krylov iterations, wall time per Wi.
+- ``lattice``: the simple cubic cell, c = 0.2, at one h_sphere (h_bulk = 2 h_sphere) along
+  Wi = 0.01, 0.5, 1, 2, 4 with the fieldsplit solver: the mesh convergence of K(Wi) / K_N and its
+  cost (error against the finest mesh, wall time, iterations, dofs), on 1 or 2 ranks.
 - ``array``: a random periodic array (ns = 24, phi = 0.2 or 0.04, seed 1) at a coarse h_sphere
   along Wi = 0.01, 0.5, 1, 2, 4 with the fieldsplit solver: <F>(Wi) = (1 - phi) K against the
   seed's Table 2 and the closure F0(Wi) (1 - phi)^2 (1 + k1 phi^k2), the force balance and the
   largest eigenvalue of c, and the cost (dofs, Newton iterations, Krylov iterations, wall time).
 
     .venv/bin/python benchmarks/bench_oldroyd_arrays.py solvers [--h 0.4 0.8]
+    [mpirun -n 2] .venv/bin/python benchmarks/bench_oldroyd_arrays.py lattice --h 0.2 0.4
     [mpirun -n 2] .venv/bin/python benchmarks/bench_oldroyd_arrays.py array --phi 0.2 [--h 0.5 1.0]
     .venv/bin/python benchmarks/bench_oldroyd_arrays.py table      # CSV from the JSONs
 """
@@ -58,7 +62,8 @@ def _solve(mesh_path, path, linear_solver, checkpoint=None):
     from fem_dns.problem import load_problem
 
     problem = load_problem(mesh_path, eta_s=0.5, G=1.0)
-    options = {"wi_path": path[:-1], "linear_solver": linear_solver}
+    # the Krylov iterations grow with Wi and 1/h (271 at Wi 4 on h_sphere 0.3): room for finer meshes
+    options = {"wi_path": path[:-1], "linear_solver": linear_solver, "krylov_max_iterations": 1200}
     if checkpoint:
         options["checkpoint"] = str(checkpoint)
     t0 = time.perf_counter()
@@ -98,28 +103,41 @@ def solvers(h_sphere, h_bulk):
     atomic_write_json(WORK / f"solvers_h{h_sphere}.json", out)
 
 
-def array(phi, h_sphere, h_bulk, seed):
+def _continuation_run(spheres, name, h_sphere, h_bulk, header):
+    """Mesh ``spheres`` (rank 0), solve the Newtonian flow and the continuation along WI_PATH with
+    a checkpoint, and write WORK/<name>_np<ranks>.json (first as a partial header)."""
     from mpi4py import MPI
 
     from meshes import build_mesh
-    from meshes.spheres import random_periodic
 
     comm = MPI.COMM_WORLD
-    name = f"random_phi{phi}_s{seed}_h{h_sphere}"
     mesh_path = None
     if comm.rank == 0:
-        mesh_path = str(build_mesh(random_periodic(phi=phi, ns=24, seed=seed), h_sphere, h_bulk,
-                                   WORK / "meshes", name=name).msh_path)
+        mesh_path = str(build_mesh(spheres, h_sphere, h_bulk, WORK / "meshes", name=name).msh_path)
     mesh_path = comm.bcast(mesh_path, root=0)
-    out = {"kind": "array", "phi": phi, "ns": 24, "seed": seed, "h_sphere": h_sphere,
-           "h_bulk": h_bulk, "ranks": comm.size, "newtonian": _newtonian(mesh_path)}
+    out = {**header, "h_sphere": h_sphere, "h_bulk": h_bulk, "ranks": comm.size,
+           "newtonian": _newtonian(mesh_path)}
     if comm.rank == 0:  # the run's header: an unfinished run is read from its checkpoint
-        atomic_write_json(WORK / f"{name}_np{comm.size}.json", out | {"kind": "array_partial"})
+        atomic_write_json(WORK / f"{name}_np{comm.size}.json", out | {"kind": f"{out['kind']}_partial"})
     out.update(_solve(mesh_path, WI_PATH, "fieldsplit",
                       checkpoint=WORK / f"checkpoint_{name}_np{comm.size}"))
     out["provenance"] = provenance(stage="bench_oldroyd_arrays", n_ranks=comm.size)
     if comm.rank == 0:
         atomic_write_json(WORK / f"{name}_np{comm.size}.json", out)
+
+
+def lattice(h_sphere, h_bulk):
+    from meshes.spheres import lattice as sphere_lattice
+
+    _continuation_run(sphere_lattice("simple_cubic", 0.2), f"lattice_sc_c0.2_h{h_sphere}", h_sphere,
+                      h_bulk, {"kind": "lattice", "phi": 0.2, "lattice": "simple_cubic"})
+
+
+def array(phi, h_sphere, h_bulk, seed):
+    from meshes.spheres import random_periodic
+
+    _continuation_run(random_periodic(phi=phi, ns=24, seed=seed), f"random_phi{phi}_s{seed}_h{h_sphere}",
+                      h_sphere, h_bulk, {"kind": "array", "phi": phi, "ns": 24, "seed": seed})
 
 
 def table():
@@ -142,12 +160,11 @@ def table():
                                  "newton_iterations": r["newton_iterations"],
                                  "ksp_iterations": sum(r["ksp_iterations"]), "wall_s": r["wall_s"],
                                  "c_max_eigenvalue": r["c_max_eigenvalue"]})
-        elif data.get("kind") in ("array", "array_partial"):
+        elif data.get("kind", "").removesuffix("_partial") in ("array", "lattice"):
             phi = data["phi"]
             records = data.get("records")
             if records is None:  # unfinished: the converged Wi of its checkpoint
-                stem = f"checkpoint_{f.stem.rsplit('_np', 1)[0]}_np{data['ranks']}"
-                checkpoint = WORK / f"{stem}.json"
+                checkpoint = WORK / f"checkpoint_{f.stem}.json"
                 if not checkpoint.is_file():
                     continue
                 records = [r | {"K": r["F"], "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"]}
@@ -155,7 +172,8 @@ def table():
                 data["dofs"] = json.loads(checkpoint.read_text())["key"]["dofs"]
             for r in records:
                 Wi = r["Wi"]
-                rows.append({"case": f"random_phi{phi}_s{data['seed']}_h{data['h_sphere']}",
+                rows.append({"case": f.stem.rsplit("_np", 1)[0], "series": data["kind"].removesuffix("_partial"),
+                             "h_sphere": data["h_sphere"],
                              "solver": "fieldsplit", "ranks": data["ranks"], "phi": phi, "Wi": Wi,
                              "K": r["K"], "F": (1 - phi) * r["K"],
                              "K_newtonian": data["newtonian"]["K"], "dofs": data["dofs"],
@@ -176,6 +194,44 @@ def table():
             writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     print(CSV_PATH.read_text())
     plot(rows, seed)
+    series_markdown(rows)
+
+
+def series_markdown(rows):
+    """The lattice refinement table (mesh convergence, and speed against error at Wi = 2 and 4),
+    written between its markers in benchmarks/oldroyd_arrays.md."""
+    md_path = HERE / "oldroyd_arrays.md"
+    text = md_path.read_text()
+    sel = {}
+    for r in rows:
+        if r.get("series") == "lattice":
+            sel.setdefault((r["ranks"], r["h_sphere"]), {})[r["Wi"]] = r
+    if not sel:
+        return
+    finest = min(h for ranks, h in sel if ranks == 1)
+    ref = sel[(1, finest)]
+    lines = ["| ranks | h_sphere | dofs | K_N | " + " | ".join(f"K/K_N (Wi={w:g})" for w in WI_PATH) +
+             " | error K(2) | error K(4) | Newton its to Wi=2 / 4 | Krylov its to Wi=2 / 4 | wall s to Wi=2 / 4 |",
+             "|---|---|---|---|" + "---|" * len(WI_PATH) + "---|---|---|---|---|"]
+    for key in sorted(sel, key=lambda k: (k[0], -k[1])):
+        recs = sel[key]
+        first = next(iter(recs.values()))
+
+        def upto(field, wi):
+            done = [recs[w][field] for w in WI_PATH if w <= wi and w in recs]
+            return f"{sum(done):.0f}" if len(done) == WI_PATH.index(wi) + 1 else "-"
+
+        def error(wi):
+            return f"{abs(recs[wi]['K'] / ref[wi]['K'] - 1):.2e}" if wi in recs and wi in ref else "-"
+
+        lines.append(f"| {key[0]} | {key[1]:g} | {first['dofs']} | {first['K_newtonian']:.4f} | " +
+                     " | ".join(f"{recs[w]['F_over_F_newtonian']:.4f}" if w in recs else "-" for w in WI_PATH) +
+                     f" | {error(2.0)} | {error(4.0)} | " +
+                     " | ".join(f"{upto(f, 2.0)} / {upto(f, 4.0)}" for f in ("newton_iterations", "ksp_iterations", "wall_s")) +
+                     " |")
+    begin, end = "<!-- lattice table -->", "<!-- /lattice table -->"
+    text = text[:text.index(begin) + len(begin)] + "\n" + "\n".join(lines) + "\n" + text[text.index(end):]
+    md_path.write_text(text)
 
 
 def plot(rows, seed):
@@ -212,7 +268,7 @@ def plot(rows, seed):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("part", choices=("solvers", "array", "table"))
+    parser.add_argument("part", choices=("solvers", "lattice", "array", "table"))
     parser.add_argument("--h", nargs=2, type=float, default=None, metavar=("H_SPHERE", "H_BULK"))
     parser.add_argument("--phi", type=float, default=0.2)
     parser.add_argument("--seed", type=int, default=1)
@@ -220,6 +276,8 @@ def main(argv=None):
     WORK.mkdir(parents=True, exist_ok=True)
     if args.part == "solvers":
         solvers(*(args.h or (0.4, 0.8)))
+    elif args.part == "lattice":
+        lattice(*(args.h or (0.3, 0.6)))
     elif args.part == "array":
         array(args.phi, *(args.h or (0.5, 1.0)), args.seed)
     else:
