@@ -24,6 +24,7 @@ from pathlib import Path
 import time
 
 import numpy as np
+from mpi4py import MPI
 
 from fem_dns.errors import DnsError
 from fem_dns.linear_solvers import ViscoelasticLinearSettings
@@ -257,20 +258,45 @@ def continuation(solver: SteadyStateSolver, targets, checkpoint: str | os.PathLi
 
 def _paths(stem):
     stem = Path(stem)  # the stem may hold dots (checkpoint_beta0.59): append, never replace
-    return stem.with_name(stem.name + ".npy"), stem.with_name(stem.name + ".json")
+    return stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".json")
+
+
+def _dof_table(W):
+    """Every local dof of the mixed space W (ghosts included), named independently of the mesh
+    partition: (local index, sub-space, component, dof coordinate), and whether this rank owns it.
+    The partition of a parallel run is not reproducible here, so a checkpoint is written in these
+    names and read back by matching them."""
+    index, sub, comp, xyz, owned = [], [], [], [], []
+    for i in range(W.num_sub_spaces):
+        V, parent = W.sub(i).collapse()
+        bs, n_owned = V.dofmap.index_map_bs, V.dofmap.index_map.size_local
+        node = np.arange(len(parent)) // bs
+        index.append(np.asarray(parent))
+        sub.append(np.full(len(parent), i))
+        comp.append(np.arange(len(parent)) % bs)
+        xyz.append(V.tabulate_dof_coordinates()[node])
+        owned.append(node < n_owned)
+    return tuple(np.concatenate(a) for a in (index, sub, comp, xyz, owned))
 
 
 def _save(solver, stem, key, records, last_wi):
-    npy, meta = _paths(stem)
-    npy.parent.mkdir(parents=True, exist_ok=True)
-    tmp = npy.with_name(f".{npy.name}.tmp.npy")
-    np.save(tmp, solver.system.state.x.array)
-    os.replace(tmp, npy)
-    constraint = solver.system.constraint
-    atomic_write_json(meta, {"last_converged_wi": last_wi, "key": key or {},
-                             "n_values": int(solver.system.state.x.array.size),
-                             "constraint_value": None if constraint is None else constraint.get(),
-                             "records": [_slim(r) for r in records]})
+    state = solver.system.state
+    comm = state.function_space.mesh.comm
+    npz, meta = _paths(stem)
+    index, sub, comp, xyz, owned = _dof_table(state.function_space)
+    parts = comm.gather((sub[owned], comp[owned], xyz[owned], state.x.array[index[owned]]), root=0)
+    if comm.rank == 0:
+        npz.parent.mkdir(parents=True, exist_ok=True)
+        tmp = npz.with_name(f".{npz.name}.tmp.npz")
+        np.savez(tmp, **{name: np.concatenate([part[k] for part in parts])
+                         for k, name in enumerate(("sub", "comp", "xyz", "value"))})
+        os.replace(tmp, npz)
+        constraint = solver.system.constraint
+        atomic_write_json(meta, {"last_converged_wi": last_wi, "key": key or {},
+                                 "n_values": int(sum(len(part[3]) for part in parts)),
+                                 "constraint_value": None if constraint is None else constraint.get(),
+                                 "records": [_slim(r) for r in records]})
+    comm.Barrier()
 
 
 def _slim(record):
@@ -278,13 +304,36 @@ def _slim(record):
         "history_length": len(record.get("history", []))}
 
 
+def _read_state(npz, W, values_out) -> bool:
+    """Fill ``values_out`` (the local dof values of W) from a checkpoint by matching every dof's
+    sub-space, component and coordinate; False if any dof of this rank has no match."""
+    from scipy.spatial import cKDTree
+
+    saved = np.load(npz)
+    index, sub, comp, xyz, _ = _dof_table(W)
+    scale = max(1.0, float(np.abs(xyz).max(initial=0.0)))
+    for s_c in {(int(a), int(b)) for a, b in zip(sub, comp)}:
+        mine = (sub == s_c[0]) & (comp == s_c[1])
+        theirs = (saved["sub"] == s_c[0]) & (saved["comp"] == s_c[1])
+        if not theirs.any():
+            return False
+        distance, nearest = cKDTree(saved["xyz"][theirs]).query(xyz[mine])
+        if distance.max(initial=0.0) > 1e-10 * scale:
+            return False
+        values_out[index[mine]] = saved["value"][theirs][nearest]
+    return True
+
+
 def _restore(solver, stem, key):
-    npy, meta = _paths(stem)
-    if not (npy.exists() and meta.exists()):
+    state = solver.system.state
+    comm = state.function_space.mesh.comm
+    npz, meta = _paths(stem)
+    if not (npz.exists() and meta.exists()):
         return None
     info = json.loads(meta.read_text())
-    values = np.load(npy)
-    if info.get("key", {}) != (key or {}) or values.size != solver.system.state.x.array.size:
+    values = state.x.array.copy()
+    fits = info.get("key", {}) == (key or {}) and _read_state(npz, state.function_space, values)
+    if not comm.allreduce(fits, op=MPI.LAND):
         solver.log(f"  checkpoint {meta} belongs to another run; starting afresh")
         return None
     solver.system.restore((values, info.get("constraint_value")))

@@ -180,7 +180,8 @@ def solve(problem, case: dict, log=print) -> dict:
     solver = SteadyStateSolver(system, settings, log)
     path = [float(w) for w in options.get("wi_path", [])]
     path = sorted({w for w in path if 0 < w < Wi} | {Wi}) if path else default_wi_path(Wi)
-    key = {"mesh": problem.mesh_path, "beta": beta, "ranks": domain.comm.size,
+    # a checkpoint names dofs by coordinate: it resumes on any number of ranks
+    key = {"mesh": problem.mesh_path, "beta": beta,
            "dofs": W.dofmap.index_map.size_global * W.dofmap.index_map_bs}
     records = continuation(solver, path, options.get("checkpoint"), key)
 

@@ -188,19 +188,30 @@ def test_bad_time_step_is_rejected_and_retried(simple_cubic, mesh_path):
 @pytest.mark.mpi
 def test_mpirun_two_ranks_reproduces_serial(simple_cubic, mesh_path, tmp_path):
     """The case runner on 2 ranks (bjacobi + ILU on Psi instead of ILU) reaches the same steady
-    state: K at Wi = 0.5 and the force balance agree with the serial continuation."""
+    state: K at Wi = 0.5 and the force balance agree with the serial continuation. Its checkpoint
+    (dofs named by sub-space, component and coordinate, since the partition is not reproducible)
+    resumes a second 2-rank run at Wi = 0.5 with the same K."""
     _, serial = simple_cubic
     K_serial = {r["Wi"]: r["F"] for r in serial["viscoelastic"]["records"]}
     case = tmp_path / "ob_mpi.toml"
     case.write_text(f'[case]\nname = "ob_mpi"\n[mesh]\nfile = "{mesh_path}"\n'
                     f'[fluid]\nmodel = "oldroyd_b"\nbeta = 0.5\nWi = 0.5\n[drive]\nU = 1.0\n'
-                    f'[oldroyd_b]\nwi_path = [0.01]\n[output]\ndir = "{tmp_path / "out"}"\n')
+                    f'[oldroyd_b]\nwi_path = [0.01]\ncheckpoint = "{tmp_path / "ck"}"\n'
+                    f'[output]\ndir = "{tmp_path / "out"}"\n')
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1", OMP_NUM_THREADS="1")
-    proc = subprocess.run(["mpirun", "-n", "2", sys.executable, "-m", "fem_dns.cli", "run", str(case)],
-                          capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
+    command = ["mpirun", "-n", "2", sys.executable, "-m", "fem_dns.cli", "run", str(case)]
+    proc = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     parallel = json.loads((tmp_path / "out" / "ob_mpi.json").read_text())
+    assert sorted(p.name for p in tmp_path.glob("ck*")) == ["ck.json", "ck.npz"]
+    (tmp_path / "out" / "ob_mpi.json").unlink()
+    again = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "resumed from checkpoint at Wi = 0.5" in again.stdout, again.stdout[-2000:]
+    resumed = json.loads((tmp_path / "out" / "ob_mpi.json").read_text())
+    # the same state on another partition (they differ from run to run): forces summed in another order
+    assert resumed["result"]["K"] == pytest.approx(parallel["result"]["K"], rel=1e-12)
     assert parallel["n_ranks"] == 2
     assert parallel["result"]["K"] == pytest.approx(K_serial[0.5], rel=1e-7)
     assert parallel["result"]["U"] == pytest.approx(1.0, abs=1e-10)
