@@ -207,58 +207,74 @@ def _hash_uniform(seed, ident, step, k):
 
 
 @numba.njit(inline="always", **_JIT)
-def _damp_and_isotropise(v, p, d, ident, state_at_particle, theta_cp, a_coef, dt, isotropy, seed, step):
-    """Collision damping towards u_bar and stochastic return to isotropy of parcel p, in place
-    (steps 3-4)."""
-    theta = state_at_particle[p, 0]
-    u_rms = np.sqrt(max(state_at_particle[p, 4], 0.0))
+def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coef, dt, isotropy, seed, step):
+    """Collision damping towards ``u_bar`` (3-tuple, m/s) and stochastic return to isotropy of
+    parcel p, in place (steps 3-4); ``theta`` and ``variance`` (u'^2, m^2/s^2) at the parcel."""
+    u_rms = np.sqrt(max(variance, 0.0))
     rate = a_coef * 6.0 * theta * u_rms / d * theta_cp / max(theta_cp - theta, _SMALL)
     x = dt * rate
     keep = x / (x + 2.0)
     for c in range(3):
-        v[p, c] += (state_at_particle[p, 1 + c] - v[p, c]) * keep
+        v[p, c] += (u_bar[c] - v[p, c]) * keep
     # turn with probability 1 - e^-x <= x: a number u >= x needs no expm1 call (for x > 1e-10 the
     # rounded -expm1(-x) stays below x, so the outcome is the same as comparing with it)
     u = _hash_uniform(seed, ident, step, 0) if isotropy else 1.0
     if isotropy and (u < x or x <= 1e-10) and u < -np.expm1(-x):
-        f0 = v[p, 0] - state_at_particle[p, 1]
-        f1 = v[p, 1] - state_at_particle[p, 2]
-        f2 = v[p, 2] - state_at_particle[p, 3]
+        f0 = v[p, 0] - u_bar[0]
+        f1 = v[p, 1] - u_bar[1]
+        f2 = v[p, 2] - u_bar[2]
         size = np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
         z = 2.0 * _hash_uniform(seed, ident, step, 1) - 1.0
         angle = 2.0 * np.pi * _hash_uniform(seed, ident, step, 2)
         r = np.sqrt(max(1.0 - z * z, 0.0))
-        v[p, 0] = state_at_particle[p, 1] + size * r * np.cos(angle)
-        v[p, 1] = state_at_particle[p, 2] + size * r * np.sin(angle)
-        v[p, 2] = state_at_particle[p, 3] + size * z
+        v[p, 0] = u_bar[0] + size * r * np.cos(angle)
+        v[p, 1] = u_bar[1] + size * r * np.sin(angle)
+        v[p, 2] = u_bar[2] + size * z
 
 
 @numba.njit(parallel=True, **_JIT)
-def update_parcels(x, v, d, rho, ids, q, state_at_particle, face_at_particle, uf, inv_tau, accel_ext, theta_cp,
-                   a_coef, dt, isotropy, seed, step, restitution, spacing, walls, wall_restitution, limited, drag):
-    """Steps 3-7 but the wrapping for every parcel in one pass: damping and isotropy, the limited
-    packing acceleration, the exact drag push (:func:`dpm.kernels.push_one`), the projection out
-    of over-packed cells and the bounce off ``walls`` (:func:`dpm.walls.reflect_one`), in place;
-    the mean drag force over the step into ``drag`` (n, 3), N.
-    ``q`` holds what each parcel deposited (:func:`parcel_moments`; its mass is ``q[:, 1]``) and
-    ``face_at_particle`` (n, 1 or 2, 3) what :func:`packing_force_on_faces` put on the faces: the
-    packing force per unit volume (Pa/m) and (only given if some cell is over-packed) the
-    projection gradient (1/m). Counts the parcels whose packing force was limited in
-    ``limited[0]``."""
-    project = face_at_particle.shape[1] > 1
+def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, shape, periodic, uf, inv_tau, accel_ext,
+                   theta_cp, a_coef, dt, isotropy, seed, step, restitution, walls, wall_restitution, limited, drag):
+    """Steps 3-7 but the wrapping for every parcel in one pass: the cell state and the face
+    fields interpolated to the parcel, damping and isotropy, the limited packing acceleration,
+    the exact drag push (:func:`dpm.kernels.push_one`), the projection out of over-packed cells
+    and the bounce off ``walls`` (:func:`dpm.walls.reflect_one`), in place; the mean drag force
+    over the step into ``drag`` (n, 3), N.
+    ``q`` holds what each parcel deposited (:func:`parcel_moments`; its mass is ``q[:, 1]``),
+    ``state`` the cell fields of :func:`cell_state` and ``fu, fv, fw`` what
+    :func:`packing_force_on_faces` put on the faces: the packing force per unit volume (Pa/m)
+    and (only given if some cell is over-packed) the projection gradient (1/m); they are
+    interpolated as :func:`dpm.kernels.gather` does, in this pass rather than through per-parcel
+    arrays written by a gather pass and read back here. Counts the parcels whose packing force
+    was limited in ``limited[0]``."""
+    project = fu.shape[3] > 1
     count = 0
     for p in prange(x.shape[0]):
-        _damp_and_isotropise(v, p, d[p], ids[p], state_at_particle, theta_cp, a_coef, dt, isotropy, seed, step)
+        cx0, cx1, cfx, ux0, ux1, ufx = kernels._axis_nodes(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
+        cy0, cy1, cfy, uy0, uy1, ufy = kernels._axis_nodes(x[p, 1], origin[1], spacing[1], shape[1], periodic[1])
+        cz0, cz1, cfz, uz0, uz1, ufz = kernels._axis_nodes(x[p, 2], origin[2], spacing[2], shape[2], periodic[2])
+        cell = (cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
+        u_bar = (kernels._trilinear(state, 1, *cell), kernels._trilinear(state, 2, *cell),
+                 kernels._trilinear(state, 3, *cell))
+        _damp_and_isotropise(v, p, d[p], ids[p], kernels._trilinear(state, 0, *cell), u_bar,
+                             kernels._trilinear(state, 4, *cell), theta_cp, a_coef, dt, isotropy, seed, step)
+        x_faces = (ux0, ux1, ufx, cy0, cy1, cfy, cz0, cz1, cfz)
+        y_faces = (cx0, cx1, cfx, uy0, uy1, ufy, cz0, cz1, cfz)
+        z_faces = (cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz)
+        force = (kernels._trilinear(fu, 0, *x_faces), kernels._trilinear(fv, 0, *y_faces),
+                 kernels._trilinear(fw, 0, *z_faces))
         phi1, phi2 = kernels._phi1_phi2(dt * inv_tau[p])
         hit = 0
         for c in range(3):
-            a, was_limited = _limited_packing(face_at_particle[p, 0, c], rho[p], v[p, c], uf[p, c], inv_tau[p],
-                                              accel_ext[p, c], dt * phi1, restitution)
+            a, was_limited = _limited_packing(force[c], rho[p], v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
+                                              dt * phi1, restitution)
             hit = max(hit, was_limited)
             drag[p, c] = q[p, 1] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + a, phi1,
                                                     phi2, dt, True)
-            if project:
-                x[p, c] += PROJECTION * spacing[c] * spacing[c] * face_at_particle[p, 1, c]
+        if project:
+            x[p, 0] += PROJECTION * spacing[0] * spacing[0] * kernels._trilinear(fu, 1, *x_faces)
+            x[p, 1] += PROJECTION * spacing[1] * spacing[1] * kernels._trilinear(fv, 1, *y_faces)
+            x[p, 2] += PROJECTION * spacing[2] * spacing[2] * kernels._trilinear(fw, 1, *z_faces)
         reflect_one(walls, x, v, p, 0.5 * d[p], wall_restitution)
         count += hit
     limited[0] += count
@@ -343,15 +359,14 @@ class MPPIC(CollisionModel):
         over_packed = cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent,
                                  self.close_packing, self.stress_floor, state, stress)
         self.theta = state[..., 0]
-        # the projection only where some cell is over-packed (its gather costs as much as the force's)
+        # the projection only where some cell is over-packed (its interpolation costs as much as the force's)
         stack = 2 if over_packed else 1
-        faces, face_at_particle = b["faces"][stack], b["face_at_particle"][stack]
+        faces = b["faces"][stack]
         packing_force_on_faces(stress, state, spacing, periodic, *faces)
-        kernels.gather(state, *faces, x, origin, spacing, shape, periodic, b["state_at_particle"], face_at_particle)
         drag = np.empty((n, 3))
-        update_parcels(x, particles.v, particles.d, particles.rho, particles.ids, b["q"], b["state_at_particle"],
-                       face_at_particle, forcing.uf, forcing.inv_tau, forcing.accel, self.close_packing,
-                       self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution, spacing,
+        update_parcels(x, particles.v, particles.d, particles.rho, particles.ids, b["q"], state, *faces, origin,
+                       spacing, shape, periodic, forcing.uf, forcing.inv_tau, forcing.accel, self.close_packing,
+                       self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution,
                        self.walls.packed, self.wall_restitution, self.limited, drag)
         self.step += 1
         particles.wrap_periodic(grid)      # the rest of finish_step: the walls were done in the pass
@@ -365,9 +380,7 @@ class MPPIC(CollisionModel):
             self._work = {"q": np.empty((n, 6)), "moments": np.zeros(grid.shape + (6,)),
                           "state": np.empty(grid.shape + (5,)), "stress": np.empty(grid.shape + (2,)),
                           "faces": {k: tuple(np.empty(kernels.face_shape(grid, a) + (k,)) for a in range(3))
-                                    for k in (1, 2)},
-                          "state_at_particle": np.empty((n, 5)),
-                          "face_at_particle": {k: np.empty((n, k, 3)) for k in (1, 2)}}
+                                    for k in (1, 2)}}
         return self._work
 
 
