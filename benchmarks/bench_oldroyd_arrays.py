@@ -208,8 +208,9 @@ def series_markdown(rows):
             sel.setdefault((r["ranks"], r["h_sphere"]), {})[r["Wi"]] = r
     if not sel:
         return
-    finest = min(h for ranks, h in sel if ranks == 1)
-    ref = sel[(1, finest)]
+    # the reference at each Wi: the finest 1-rank mesh that has reached it
+    ref = {w: sel[(1, min(h for ranks, h in sel if ranks == 1 and w in sel[(ranks, h)]))][w]
+           for w in (2.0, 4.0) if any(ranks == 1 and w in recs for (ranks, _), recs in sel.items())}
     lines = ["| ranks | h_sphere | dofs | K_N | " + " | ".join(f"K/K_N (Wi={w:g})" for w in WI_PATH) +
              " | error K(2) | error K(4) | Newton its to Wi=2 / 4 | Krylov its to Wi=2 / 4 | wall s to Wi=2 / 4 |",
              "|---|---|---|---|" + "---|" * len(WI_PATH) + "---|---|---|---|---|"]
@@ -222,7 +223,8 @@ def series_markdown(rows):
             return f"{sum(done):.0f}" if len(done) == WI_PATH.index(wi) + 1 else "-"
 
         def error(wi):
-            return f"{abs(recs[wi]['K'] / ref[wi]['K'] - 1):.2e}" if wi in recs and wi in ref else "-"
+            return (f"{abs(recs[wi]['K'] / ref[wi]['K'] - 1):.2e}" if wi in recs and wi in ref
+                    and recs[wi] is not ref[wi] else "ref" if wi in ref and recs.get(wi) is ref[wi] else "-")
 
         lines.append(f"| {key[0]} | {key[1]:g} | {first['dofs']} | {first['K_newtonian']:.4f} | " +
                      " | ".join(f"{recs[w]['F_over_F_newtonian']:.4f}" if w in recs else "-" for w in WI_PATH) +
