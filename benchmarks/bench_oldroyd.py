@@ -98,8 +98,9 @@ def report():
         md.append(f"| {row['ranks']} | {row['h_sphere']} | {row['dofs']} | {row['K']:.5f} | "
                   f"{row['error']:.2e} | {row['newton_iterations']} | {row['solve_s']:.1f} | "
                   f"{row['setup_s']:.1f} |")
-    md += ["", "Not in this table: the random-array case of the issue (phi = 0.2, Wi = 2, 3D); the 3D "
-           "periodic path of fem_dns/oldroyd_b.py is not verified yet."]
+    md += ["", "The 3D periodic case (phi = 0.2, Wi = 2 and 4, 1 and 2 ranks) is the simple cubic lattice "
+           "table of benchmarks/oldroyd_arrays.md; the 3D solver is checked against this axisymmetric one "
+           "in benchmarks/oldroyd_tube.md."]
     atomic_write_text(HERE / "oldroyd.md", "\n".join(md) + "\n")
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for ranks in (1, 2):
