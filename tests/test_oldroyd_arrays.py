@@ -1,9 +1,11 @@
 """Oldroyd-B (beta = 0.5) through periodic sphere arrays on coarse meshes: a simple cubic cell
-(c = 0.2, h_sphere 0.3 a) and two small random arrays (phi = 0.2 and 0.04, 2 spheres each,
-h_sphere 0.6 a: about 4 min together): Wi -> 0 against the Newtonian K of the same mesh, continuation to Wi = 4 by
-steady Newton with the fieldsplit Krylov solver, the periodic force balance with polymer stress
-(exact for the discrete reaction forces), U = 1 imposed by the bordered G, and exp(Psi) SPD with
-the largest eigenvalue of c reported. The seed's grid is a benchmark (bench_oldroyd_arrays.py).
+(c = 0.2, h_sphere 0.3 a) and a small random array (phi = 0.04, 2 spheres, h_sphere 0.6 a, about
+100 s; the same array at phi = 0.2 took 250 s and would push `make test` past 20 min, and the
+simple cubic cell is the phi = 0.2 case). Tested: Wi -> 0 against the Newtonian K of the same
+mesh, continuation to Wi = 4 by steady Newton with the fieldsplit Krylov solver, the periodic
+force balance with polymer stress (exact for the discrete reaction forces), U = 1 imposed by the
+bordered G, and exp(Psi) SPD with the largest eigenvalue of c reported. The seed's grid is a
+benchmark (bench_oldroyd_arrays.py).
 
 Numbers measured when this was written (benchmarks/oldroyd_arrays.md), simple cubic: K_N = 6.8580,
 K(0.01) = 6.8592 (+1.8e-4), K(0.5) = 6.172, K(1) = 6.263, K(2) = 6.336, K(4) = 5.960;
@@ -38,7 +40,6 @@ REPO = Path(__file__).resolve().parent.parent
 WI_PATH = [0.01, 0.5, 1.0, 2.0, 4.0]
 # name: (sphere configuration, h_sphere, h_bulk)
 CELLS = {"simple_cubic_c0.2": (lambda: lattice("simple_cubic", 0.2), 0.3, 0.6),
-         "random_phi0.2_ns2": (lambda: random_periodic(phi=0.2, ns=2, seed=1), 0.6, 1.2),
          "random_phi0.04_ns2": (lambda: random_periodic(phi=0.04, ns=2, seed=1), 0.6, 1.2)}
 SIMPLE_CUBIC = "simple_cubic_c0.2"
 
@@ -104,7 +105,7 @@ def test_initial_state_is_periodic_after_imposing_boundary_values(mesh_path):
 def test_small_wi_recovers_the_newtonian_drag_of_the_same_mesh(simple_cubic):
     """K(Wi) - K_N = O(Wi^2) + the DEVSS-G gap O(h^2): at Wi = 0.01 far below the elastic
     effect at Wi = 0.5 (10% on this cell). On the simple cubic cell's h_sphere 0.3 only: the
-    random cells' h_sphere 0.6 has a DEVSS gap of ~1e-3 (measured), which says nothing new."""
+    random cell's h_sphere 0.6 has a DEVSS gap of ~1e-3 (measured), which says nothing new."""
     newtonian, result = simple_cubic
     K = {r["Wi"]: r["F"] for r in result["viscoelastic"]["records"]}
     gap = abs(K[0.01] / newtonian["K"] - 1)
@@ -150,7 +151,7 @@ def test_force_balance_with_polymer_stress_and_imposed_flux(runs):
 def test_traction_quadrature_with_polymer_stress_meets_the_balance(simple_cubic):
     """The direct traction quadrature with tau_p, independent of the residual, meets
     sum_i F_t,i = G V_box at Wi = 4 to its discretisation error on the simple cubic cell's
-    h_sphere 0.3 (2.2% for the Newtonian flow, 2.7% measured at Wi 4). (On the random cells'
+    h_sphere 0.3 (2.2% for the Newtonian flow, 2.7% measured at Wi 4). (On the random cell's
     h_sphere 0.6 it is 6-7%: the stress layers at Wi 4 are barely resolved there.)"""
     _, result = simple_cubic
     assert result["force_balance_rel_diff"] < 0.05
