@@ -223,8 +223,9 @@ def series_markdown(rows):
             return f"{sum(done):.0f}" if len(done) == WI_PATH.index(wi) + 1 else "-"
 
         def error(wi):
-            return (f"{abs(recs[wi]['K'] / ref[wi]['K'] - 1):.2e}" if wi in recs and wi in ref
-                    and recs[wi] is not ref[wi] else "ref" if wi in ref and recs.get(wi) is ref[wi] else "-")
+            if wi not in recs or wi not in ref:
+                return "-"
+            return "ref" if recs[wi] is ref[wi] else f"{abs(recs[wi]['K'] / ref[wi]['K'] - 1):.2e}"
 
         lines.append(f"| {key[0]} | {key[1]:g} | {first['dofs']} | {first['K_newtonian']:.4f} | " +
                      " | ".join(f"{recs[w]['F_over_F_newtonian']:.4f}" if w in recs else "-" for w in WI_PATH) +

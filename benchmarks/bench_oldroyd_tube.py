@@ -161,6 +161,16 @@ def part_tube3d(beta=0.5, length=20.0):
                                              wall_time_s=time.perf_counter() - t0))
 
 
+def csv_rows(part, beta, runs):
+    """CSV rows of the coarse or tube3d runs: each mesh's Newtonian K (Wi = 0), then its records."""
+    stokes = {"Wi": 0.0, "method": "stokes", "newton_iterations": "", "conformation": {"c_max_eigenvalue": 1},
+              "wall_time_s": ""}
+    return [{"part": part, "beta": beta, "h_sphere": m["h"], "dofs": m["dofs"], "Wi": r["Wi"], "K": r["F"],
+             "method": r["method"], "newton_iterations": r["newton_iterations"],
+             "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"], "wall_time_s": r["wall_time_s"]}
+            for m in runs for r in [stokes | {"F": m["K_newtonian"]}] + m["records"]]
+
+
 def tube3d_report(beta=0.5):
     """Markdown lines and CSV rows: the 3D solver's K(Wi) / K_N on the tube, its Richardson
     extrapolation from the two meshes (second order, the rate the two meshes show), and the
@@ -182,16 +192,17 @@ def tube3d_report(beta=0.5):
     for m, q in zip(runs, ratio):
         md.append(f"| 3D h_sphere {m['h']} | {m['dofs']} | {m['K_newtonian']:.4f} | " +
                   " | ".join(f"{q[w]:.4f}" for w in TUBE3D_WI) + f" | {m['wall_time_s']:.0f} |")
+    extrapolated = None
     if len(runs) >= 2:
         s2 = (runs[-2]["h"] / runs[-1]["h"]) ** 2
-        md.append("| 3D extrapolated | | | " + " | ".join(
-            f"{ratio[-1][w] + (ratio[-1][w] - ratio[-2][w]) / (s2 - 1):.4f}" for w in TUBE3D_WI) + " | |")
+        extrapolated = {w: ratio[-1][w] + (ratio[-1][w] - ratio[-2][w]) / (s2 - 1) for w in TUBE3D_WI}
+        md.append("| 3D extrapolated | | | " + " | ".join(f"{extrapolated[w]:.4f}" for w in TUBE3D_WI) + " | |")
     if axi:
         q = {r["Wi"]: r["F"] / axi["K_newtonian"] for r in axi["records"]}
         md.append(f"| axisymmetric h_sphere {axi['h']} | {axi['dofs']} | {axi['K_newtonian']:.4f} | " +
                   " | ".join(f"{q[w]:.4f}" if w in q else "-" for w in TUBE3D_WI) + " | |")
-        if len(runs) >= 2:
-            dev = [abs((ratio[-1][w] + (ratio[-1][w] - ratio[-2][w]) / (s2 - 1)) / q[w] - 1) for w in TUBE3D_WI]
+        if extrapolated:
+            dev = [abs(extrapolated[w] / q[w] - 1) for w in TUBE3D_WI]
             low = [[1 - r[w] / q[w] for w in TUBE3D_WI] for r in ratio]
             md += ["", f"Extrapolated, the 3D solver's ratio is within {100 * max(dev):.1f}% of the "
                    f"axisymmetric one at every Wi: the 3D discretisation converges to the same flow. On the "
@@ -199,12 +210,7 @@ def tube3d_report(beta=0.5):
                        f"h_sphere {m['h']}: {100 * lo[0]:.0f}% at Wi {TUBE3D_WI[0]:g} to {100 * lo[-1]:.0f}% at "
                        f"Wi {TUBE3D_WI[-1]:g}" for m, lo in zip(runs, low)) + ". The periodic arrays run at "
                    "h_sphere 0.3-0.5, where this bias is 4-12% and more."]
-    rows = [{"part": "tube3d", "beta": beta, "h_sphere": m["h"], "dofs": m["dofs"], "Wi": r["Wi"],
-             "K": r["F"], "method": r["method"], "newton_iterations": r["newton_iterations"],
-             "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"], "wall_time_s": r["wall_time_s"]}
-            for m in runs for r in [{"Wi": 0.0, "F": m["K_newtonian"], "method": "stokes", "newton_iterations": "",
-                                     "conformation": {"c_max_eigenvalue": 1}, "wall_time_s": ""}] + m["records"]]
-    return md + [""], rows
+    return md + [""], csv_rows("tube3d", beta, runs)
 
 
 def coarse_report(beta=0.5):
@@ -225,13 +231,7 @@ def coarse_report(beta=0.5):
         ratio = {r["Wi"]: r["F"] / m["K_newtonian"] for r in m["records"]}
         md.append(f"| {m['h']} | {m['dofs']} | {m['K_newtonian']:.4f} | " +
                   " | ".join(f"{ratio[w]:.4f}" if w in ratio else "-" for w in COARSE_WI) + " |")
-    rows = [{"part": "coarse", "beta": beta, "h_sphere": m["h"], "dofs": m["dofs"], "Wi": r["Wi"],
-             "K": r["F"], "method": r["method"], "newton_iterations": r["newton_iterations"],
-             "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"], "wall_time_s": r["wall_time_s"]}
-            for m in runs for r in [{"Wi": 0.0, "F": m["K_newtonian"], "method": "stokes",
-                                     "newton_iterations": "", "conformation": {"c_max_eigenvalue": 1},
-                                     "wall_time_s": ""}] + m["records"]]
-    return md + [""], rows
+    return md + [""], csv_rows("coarse", beta, runs)
 
 
 def part_report():
