@@ -309,7 +309,8 @@ def _read_state(npz, W, values_out) -> bool:
     sub-space, component and coordinate; False if any dof of this rank has no match."""
     from scipy.spatial import cKDTree
 
-    saved = np.load(npz)
+    with np.load(npz) as archive:  # each access to an NpzFile reads the array again: read them once
+        saved = {name: archive[name] for name in archive.files}
     index, sub, comp, xyz, _ = _dof_table(W)
     scale = max(1.0, float(np.abs(xyz).max(initial=0.0)))
     for s_c in {(int(a), int(b)) for a, b in zip(sub, comp)}:
