@@ -166,8 +166,9 @@ def solve(problem, case: dict, log=print) -> dict:
     system = ViscoelasticSystem(state, state_old, params, F, J, bcs, mean_drag,
                                 lambda: conformation_spectrum(state, GEOMETRY, domain.comm), mpc=mpc,
                                 constraint=constraint)
-    linear = ViscoelasticLinearSettings(method=options.get("linear_solver", "fieldsplit"))
-    linear = replace(linear, max_it=options.get("krylov_max_iterations", linear.max_it))
+    linear = ViscoelasticLinearSettings(method=options.get("linear_solver", "fieldsplit"),
+                                        max_it=options.get("krylov_max_iterations",
+                                                           ViscoelasticLinearSettings.max_it))
     defaults = SteadyStateSettings()
     settings = SteadyStateSettings(
         max_pseudo_steps=options.get("max_pseudo_steps", defaults.max_pseudo_steps),
