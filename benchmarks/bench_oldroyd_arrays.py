@@ -9,15 +9,21 @@ Parts, each a worker run writing one JSON under benchmarks/work/oldroyd_arrays/:
 - ``lattice``: the simple cubic cell, c = 0.2, at one h_sphere (h_bulk = 2 h_sphere) along
   Wi = 0.01, 0.5, 1, 2, 4 with the fieldsplit solver: the mesh convergence of K(Wi) / K_N and its
   cost (error against the finest mesh, wall time, iterations, dofs), on 1 or 2 ranks.
-- ``array``: a random periodic array (ns = 24, phi = 0.2 or 0.04, seed 1) at a coarse h_sphere
-  along Wi = 0.01, 0.5, 1, 2, 4 with the fieldsplit solver: <F>(Wi) = (1 - phi) K against the
-  seed's Table 2 and the closure F0(Wi) (1 - phi)^2 (1 + k1 phi^k2), the force balance and the
-  largest eigenvalue of c, and the cost (dofs, Newton iterations, Krylov iterations, wall time).
+- ``array``: a random periodic array (ns = 24 by default, phi = 0.2 or 0.04, seed 1) at one
+  h_sphere along Wi = 0.01, 0.5, 1, 2, 4 (or up to ``--wi-max``) with the fieldsplit solver:
+  <F>(Wi) = (1 - phi) K against the seed's Table 2 and the closure F0(Wi) (1 - phi)^2 (1 + k1
+  phi^k2), the force balance and the largest eigenvalue of c, and the cost (dofs, Newton
+  iterations, Krylov iterations, wall time). Run at several h_sphere (a small ns makes that
+  affordable), it is the random array's mesh convergence and speed against error.
 
     .venv/bin/python benchmarks/bench_oldroyd_arrays.py solvers [--h 0.4 0.8]
     [mpirun -n 2] .venv/bin/python benchmarks/bench_oldroyd_arrays.py lattice --h 0.2 0.4
     [mpirun -n 2] .venv/bin/python benchmarks/bench_oldroyd_arrays.py array --phi 0.2 [--h 0.5 1.0]
-    .venv/bin/python benchmarks/bench_oldroyd_arrays.py table      # CSV from the JSONs
+        [--ns 24] [--wi-max 4]
+    .venv/bin/python benchmarks/bench_oldroyd_arrays.py table      # CSV, plot, refinement tables
+
+Runs of one family (the same cell, several h_sphere) make a refinement table on the page,
+between the markers ``<!-- refinement FAMILY -->`` and ``<!-- /refinement FAMILY -->``.
 """
 from __future__ import annotations
 
@@ -103,9 +109,9 @@ def solvers(h_sphere, h_bulk):
     atomic_write_json(WORK / f"solvers_h{h_sphere}.json", out)
 
 
-def _continuation_run(spheres, name, h_sphere, h_bulk, header):
-    """Mesh ``spheres`` (rank 0), solve the Newtonian flow and the continuation along WI_PATH with
-    a checkpoint, and write WORK/<name>_np<ranks>.json (first as a partial header)."""
+def _continuation_run(spheres, name, h_sphere, h_bulk, header, wi_path=WI_PATH):
+    """Mesh ``spheres`` (rank 0), solve the Newtonian flow and the continuation along ``wi_path``
+    with a checkpoint, and write WORK/<name>_np<ranks>.json (first as a partial header)."""
     from mpi4py import MPI
 
     from meshes import build_mesh
@@ -119,7 +125,7 @@ def _continuation_run(spheres, name, h_sphere, h_bulk, header):
            "newtonian": _newtonian(mesh_path)}
     if comm.rank == 0:  # the run's header: an unfinished run is read from its checkpoint
         atomic_write_json(WORK / f"{name}_np{comm.size}.json", out | {"kind": f"{out['kind']}_partial"})
-    out.update(_solve(mesh_path, WI_PATH, "fieldsplit",
+    out.update(_solve(mesh_path, wi_path, "fieldsplit",
                       checkpoint=WORK / f"checkpoint_{name}_np{comm.size}"))
     out["provenance"] = provenance(stage="bench_oldroyd_arrays", n_ranks=comm.size)
     if comm.rank == 0:
@@ -133,11 +139,12 @@ def lattice(h_sphere, h_bulk):
                       h_bulk, {"kind": "lattice", "phi": 0.2, "lattice": "simple_cubic"})
 
 
-def array(phi, h_sphere, h_bulk, seed):
+def array(phi, ns, h_sphere, h_bulk, seed, wi_max):
     from meshes.spheres import random_periodic
 
-    _continuation_run(random_periodic(phi=phi, ns=24, seed=seed), f"random_phi{phi}_s{seed}_h{h_sphere}",
-                      h_sphere, h_bulk, {"kind": "array", "phi": phi, "ns": 24, "seed": seed})
+    _continuation_run(random_periodic(phi=phi, ns=ns, seed=seed), f"random_phi{phi}_ns{ns}_s{seed}_h{h_sphere}",
+                      h_sphere, h_bulk, {"kind": "array", "phi": phi, "ns": ns, "seed": seed},
+                      wi_path=[w for w in WI_PATH if w <= wi_max])
 
 
 def table():
@@ -194,21 +201,30 @@ def table():
             writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     print(CSV_PATH.read_text())
     plot(rows, seed)
-    series_markdown(rows)
+    refinement_tables(rows)
 
 
-def series_markdown(rows):
-    """The lattice refinement table (mesh convergence, and speed against error at Wi = 2 and 4),
-    written between its markers in benchmarks/oldroyd_arrays.md."""
+def refinement_tables(rows):
+    """The refinement table of each family of runs (one cell at several h_sphere: mesh
+    convergence, and speed against error at Wi = 2 and 4), written between the family's markers
+    in benchmarks/oldroyd_arrays.md. The error of K is against the finest 1-rank mesh that has
+    reached that Wi."""
     md_path = HERE / "oldroyd_arrays.md"
     text = md_path.read_text()
-    sel = {}
+    families = {}
     for r in rows:
-        if r.get("series") == "lattice":
-            sel.setdefault((r["ranks"], r["h_sphere"]), {})[r["Wi"]] = r
-    if not sel:
-        return
-    # the reference at each Wi: the finest 1-rank mesh that has reached it
+        if r.get("series") in ("lattice", "array"):
+            family = families.setdefault(r["case"].rsplit("_h", 1)[0], {})
+            family.setdefault((r["ranks"], r["h_sphere"]), {})[r["Wi"]] = r
+    for name, sel in families.items():
+        begin, end = f"<!-- refinement {name} -->", f"<!-- /refinement {name} -->"
+        if begin in text:
+            text = text[:text.index(begin) + len(begin)] + "\n" + _refinement_table(sel) + "\n" + text[text.index(end):]
+    md_path.write_text(text)
+
+
+def _refinement_table(sel):
+    """Markdown rows of one family: ``sel[(ranks, h_sphere)][Wi]`` is a CSV row of table()."""
     ref = {w: sel[(1, min(h for ranks, h in sel if ranks == 1 and w in sel[(ranks, h)]))][w]
            for w in (2.0, 4.0) if any(ranks == 1 and w in recs for (ranks, _), recs in sel.items())}
     lines = ["| ranks | h_sphere | dofs | K_N | " + " | ".join(f"K/K_N (Wi={w:g})" for w in WI_PATH) +
@@ -232,9 +248,7 @@ def series_markdown(rows):
                      f" | {error(2.0)} | {error(4.0)} | " +
                      " | ".join(f"{upto(f, 2.0)} / {upto(f, 4.0)}" for f in ("newton_iterations", "ksp_iterations", "wall_s")) +
                      " |")
-    begin, end = "<!-- lattice table -->", "<!-- /lattice table -->"
-    text = text[:text.index(begin) + len(begin)] + "\n" + "\n".join(lines) + "\n" + text[text.index(end):]
-    md_path.write_text(text)
+    return "\n".join(lines)
 
 
 def plot(rows, seed):
@@ -275,6 +289,9 @@ def main(argv=None):
     parser.add_argument("--h", nargs=2, type=float, default=None, metavar=("H_SPHERE", "H_BULK"))
     parser.add_argument("--phi", type=float, default=0.2)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--ns", type=int, default=24, help="spheres in the random array's cube")
+    parser.add_argument("--wi-max", type=float, default=WI_PATH[-1], choices=WI_PATH[1:],
+                        help="last Wi of the continuation")
     args = parser.parse_args(argv)
     WORK.mkdir(parents=True, exist_ok=True)
     if args.part == "solvers":
@@ -282,7 +299,7 @@ def main(argv=None):
     elif args.part == "lattice":
         lattice(*(args.h or (0.3, 0.6)))
     elif args.part == "array":
-        array(args.phi, *(args.h or (0.5, 1.0)), args.seed)
+        array(args.phi, args.ns, *(args.h or (0.5, 1.0)), args.seed, args.wi_max)
     else:
         table()
 
