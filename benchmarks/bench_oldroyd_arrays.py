@@ -64,6 +64,8 @@ def _records_summary(result):
 
 
 def _solve(mesh_path, path, linear_solver, checkpoint=None):
+    from mpi4py import MPI
+
     from fem_dns import oldroyd_b
     from fem_dns.problem import load_problem
 
@@ -73,7 +75,9 @@ def _solve(mesh_path, path, linear_solver, checkpoint=None):
     if checkpoint:
         options["checkpoint"] = str(checkpoint)
     t0 = time.perf_counter()
-    result = oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": path[-1]}, "oldroyd_b": options})
+    quiet = MPI.COMM_WORLD.rank > 0  # one progress log, not one per rank
+    result = oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": path[-1]}, "oldroyd_b": options},
+                             log=(lambda *a, **k: None) if quiet else print)
     wall = time.perf_counter() - t0
     keep = ("U", "G", "K", "F", "K_traction", "force_balance_rel_diff",
             "force_balance_rel_diff_consistent", "F_per_sphere")
@@ -262,7 +266,7 @@ def plot(rows, seed):
 
     from closure.laws import seed_eq15, single_sphere_oldroyd_b
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(9, 4.5))
     wi = np.linspace(0, 4, 81)
     ax.plot(wi, single_sphere_oldroyd_b(0.0, wi), "k-", label="F0(Wi), seed Eq. 14")
     for phi, marker in ((0.2, "s"), (0.04, "o")):
@@ -272,13 +276,13 @@ def plot(rows, seed):
     for case, solver, ranks in cases:
         sel = sorted((r["Wi"], r["K"] / r["K_newtonian"]) for r in rows
                      if (r["case"], r["solver"], r["ranks"]) == (case, solver, ranks))
-        if solver == "mumps":
-            continue  # identical to the fieldsplit run
-        ax.plot(*zip(*sel), "-x", label=f"{case} ({ranks} rank{'s' * (ranks > 1)})")
+        if solver == "mumps" or ranks > 1:
+            continue  # identical to the fieldsplit run on one rank
+        ax.plot(*zip(*sel), "-x", label=case)
     ax.set_xlabel("Wi = lambda U / a")
     ax.set_ylabel("<F>(Wi) / <F>(Wi = 0)")
     ax.set_title("Oldroyd-B, beta = 0.5: drag relative to Newtonian")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     fig.savefig(HERE / "oldroyd_arrays.png", dpi=120)
 
