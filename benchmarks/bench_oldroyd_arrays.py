@@ -64,8 +64,6 @@ def _records_summary(result):
 
 
 def _solve(mesh_path, path, linear_solver, checkpoint=None):
-    from mpi4py import MPI
-
     from fem_dns import oldroyd_b
     from fem_dns.problem import load_problem
 
@@ -75,9 +73,7 @@ def _solve(mesh_path, path, linear_solver, checkpoint=None):
     if checkpoint:
         options["checkpoint"] = str(checkpoint)
     t0 = time.perf_counter()
-    quiet = MPI.COMM_WORLD.rank > 0  # one progress log, not one per rank
-    result = oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": path[-1]}, "oldroyd_b": options},
-                             log=(lambda *a, **k: None) if quiet else print)
+    result = oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": path[-1]}, "oldroyd_b": options})
     wall = time.perf_counter() - t0
     keep = ("U", "G", "K", "F", "K_traction", "force_balance_rel_diff",
             "force_balance_rel_diff_consistent", "F_per_sphere")

@@ -106,6 +106,7 @@ def solve(problem, case: dict, log=print) -> dict:
     problem : fem_dns.problem.FlowProblem (periodic, duct or tube; eta_s = beta)
     case : validated case dict (``fem_dns.case``): ``fluid.beta``, ``fluid.Wi`` and the optional
         ``[oldroyd_b]`` table.
+    log : progress callback (print-like); only rank 0's messages are passed to it.
 
     Returns
     -------
@@ -178,7 +179,8 @@ def solve(problem, case: dict, log=print) -> dict:
         pseudo_newton=replace(defaults.pseudo_newton, max_iterations=options.get(
             "pseudo_newton_max_iterations", defaults.pseudo_newton.max_iterations)),
         linear=linear)
-    solver = SteadyStateSolver(system, settings, log)
+    # every rank runs the same continuation: one progress log, not one per rank
+    solver = SteadyStateSolver(system, settings, log if domain.comm.rank == 0 else (lambda *a, **k: None))
     path = [float(w) for w in options.get("wi_path", [])]
     path = sorted({w for w in path if 0 < w < Wi} | {Wi}) if path else default_wi_path(Wi)
     # a checkpoint names dofs by coordinate: it resumes on any number of ranks
