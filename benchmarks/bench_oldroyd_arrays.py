@@ -174,9 +174,10 @@ def table():
                 checkpoint = WORK / f"checkpoint_{f.stem}.json"
                 if not checkpoint.is_file():
                     continue
+                saved = json.loads(checkpoint.read_text())
                 records = [r | {"K": r["F"], "c_max_eigenvalue": r["conformation"]["c_max_eigenvalue"]}
-                           for r in json.loads(checkpoint.read_text())["records"]]
-                data["dofs"] = json.loads(checkpoint.read_text())["key"]["dofs"]
+                           for r in saved["records"]]
+                data["dofs"] = saved["key"]["dofs"]
             for r in records:
                 Wi = r["Wi"]
                 rows.append({"case": f.stem.rsplit("_np", 1)[0], "series": data["kind"].removesuffix("_partial"),
