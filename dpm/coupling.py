@@ -42,11 +42,12 @@ _JIT = dict(cache=True, error_model="numpy")
 @numba.njit(**_JIT)
 def _stencils(x, origin, spacing, shape, offset, periodic, lattice_shape, index, weight):
     """Flat lattice index (n, 8) and trilinear weight (n, 8) of every particle."""
-    ly, lz = lattice_shape[1], lattice_shape[2]
+    ly, lz = np.uint64(lattice_shape[1]), np.uint64(lattice_shape[2])   # unsigned, as the node indices are
+    inv_h = 1.0 / spacing
     for p in range(x.shape[0]):
-        i0, i1, fx = kernels._stencil(x[p, 0], origin[0], spacing[0], shape[0], offset[0], periodic[0])
-        j0, j1, fy = kernels._stencil(x[p, 1], origin[1], spacing[1], shape[1], offset[1], periodic[1])
-        k0, k1, fz = kernels._stencil(x[p, 2], origin[2], spacing[2], shape[2], offset[2], periodic[2])
+        i0, i1, fx = kernels._stencil(x[p, 0], origin[0], inv_h[0], shape[0], offset[0], periodic[0])
+        j0, j1, fy = kernels._stencil(x[p, 1], origin[1], inv_h[1], shape[1], offset[1], periodic[1])
+        k0, k1, fz = kernels._stencil(x[p, 2], origin[2], inv_h[2], shape[2], offset[2], periodic[2])
         m = 0
         for i, wx in ((i0, 1.0 - fx), (i1, fx)):
             for j, wy in ((j0, 1.0 - fy), (j1, fy)):

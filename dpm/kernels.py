@@ -48,6 +48,7 @@ PARALLEL_MIN_PARTICLES = 20000
 _JIT = dict(cache=True, error_model="numpy")
 _JIT_PAR = dict(cache=True, error_model="numpy", parallel=True)
 _JIT_GRID = dict(cache=True, error_model="numpy", parallel=True, fastmath=True)
+_U = numba.uint64    # node indices (:func:`_nodes`)
 
 
 @contextlib.contextmanager
@@ -63,15 +64,27 @@ def threads_for(n_particles: int):
 
 
 # --- locating and sorting -------------------------------------------------------------------
+@numba.njit(inline="always", **_JIT)
+def _coordinate(xa, o, inv_h):
+    """Coordinate xa (m) in cell sizes from the origin o along one axis, ``inv_h`` = 1 / h (1/m).
+    Every kernel that places a particle on the grid computes it here, so that the slab of
+    :func:`slab_bins` and the cells that :func:`scatter` writes agree to the last bit (the colouring
+    rests on it); by multiplication, as a division costs ~4 ns a particle and axis
+    (benchmarks/dpm_particles.md)."""
+    return (xa - o) * inv_h
+
+
 @numba.njit(**_JIT)
-def _cell_along(xa, o, h, n, periodic):
-    """Cell index of coordinate xa along one axis; -1 if outside a non-periodic axis."""
-    i = int(np.floor((xa - o) / h))
+def _cell_along(xa, o, inv_h, n, periodic):
+    """Cell index of coordinate xa along one axis (``inv_h`` = 1 / cell size); -1 if outside a
+    non-periodic axis."""
+    s = _coordinate(xa, o, inv_h)
+    i = int(np.floor(s))
     if periodic:
         return i % n
     if i < 0 or i >= n:
         # a centre exactly on the upper wall still belongs to the last cell
-        return n - 1 if (i == n and xa <= o + n * h) else -1
+        return n - 1 if s == n else -1
     return i
 
 
@@ -80,10 +93,11 @@ def locate(x, origin, spacing, shape, periodic, cell):
     """Linear cell index ``(i * ny + j) * nz + k`` of every particle into ``cell`` (n,), int64;
     -1 for a particle outside a non-periodic side of the box."""
     ny, nz = shape[1], shape[2]
+    inv_h = 1.0 / spacing
     for p in prange(x.shape[0]):
-        i = _cell_along(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
-        j = _cell_along(x[p, 1], origin[1], spacing[1], shape[1], periodic[1])
-        k = _cell_along(x[p, 2], origin[2], spacing[2], shape[2], periodic[2])
+        i = _cell_along(x[p, 0], origin[0], inv_h[0], shape[0], periodic[0])
+        j = _cell_along(x[p, 1], origin[1], inv_h[1], shape[1], periodic[1])
+        k = _cell_along(x[p, 2], origin[2], inv_h[2], shape[2], periodic[2])
         cell[p] = -1 if (i < 0 or j < 0 or k < 0) else (i * ny + j) * nz + k
 
 
@@ -135,32 +149,36 @@ def wrap_one(x, p, origin, spacing, shape, periodic):
 
 # --- the trilinear (cloud-in-cell) kernel -----------------------------------------------------
 @numba.njit(**_JIT)
-def _stencil(xa, o, h, n, offset, periodic):
-    """Lower node, upper node and the upper node's weight along one axis (see module docstring)."""
-    return _nodes((xa - o) / h - offset, n, offset > 0.0, periodic)
+def _stencil(xa, o, inv_h, n, offset, periodic):
+    """Lower node, upper node and the upper node's weight along one axis (see module docstring;
+    ``inv_h`` = 1 / cell size)."""
+    return _nodes(_coordinate(xa, o, inv_h) - offset, n, offset > 0.0, periodic)
 
 
 @numba.njit(inline="always", **_JIT)
 def _nodes(s, n, cell_centred, periodic):
-    """The stencil at ``s``, the coordinate in node spacings from node 0 along one axis of n cells."""
+    """The stencil at ``s``, the coordinate in node spacings from node 0 along one axis of n cells.
+    The node indices are unsigned: a signed index costs a test for a negative (wrap-around) index
+    at every array access, 1.15x on a gather (benchmarks/dpm_particles.md)."""
     i0 = int(np.floor(s))
     f = s - i0
     if periodic:
         i0 = i0 % n
         i1 = i0 + 1 if i0 + 1 < n else 0
-        return i0, i1, f
+        return _U(i0), _U(i1), f
     last = n - 1 if cell_centred else n
     if i0 < 0:
-        return 0, 0, 0.0
+        return _U(0), _U(0), 0.0
     if i0 >= last:
-        return last, last, 0.0
-    return i0, i0 + 1, f
+        return _U(last), _U(last), 0.0
+    return _U(i0), _U(i0 + 1), f
 
 
 @numba.njit(inline="always", **_JIT)
-def _axis_nodes(xa, o, h, n, periodic):
-    """The cell-centred and the face stencil along one axis, ``(i0, i1, f)`` each, from one division."""
-    s = (xa - o) / h
+def _axis_nodes(xa, o, inv_h, n, periodic):
+    """The cell-centred and the face stencil along one axis, ``(i0, i1, f)`` each, from one
+    :func:`_coordinate` (``inv_h`` = 1 / cell size)."""
+    s = _coordinate(xa, o, inv_h)
     c0, c1, cf = _nodes(s - 0.5, n, True, periodic)
     f0, f1, ff = _nodes(s, n, False, periodic)
     return c0, c1, cf, f0, f1, ff
@@ -170,6 +188,7 @@ def _axis_nodes(xa, o, h, n, periodic):
 def _trilinear(fields, m, i0, i1, fx, j0, j1, fy, k0, k1, fz):
     """Field m of ``fields`` at the point with stencil (i0, i1, fx), (j0, j1, fy), (k0, k1, fz)."""
     gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    m = _U(m)
     return (gx * (gy * (gz * fields[i0, j0, k0, m] + fz * fields[i0, j0, k1, m])
                   + fy * (gz * fields[i0, j1, k0, m] + fz * fields[i0, j1, k1, m]))
             + fx * (gy * (gz * fields[i1, j0, k0, m] + fz * fields[i1, j0, k1, m])
@@ -183,10 +202,11 @@ def gather(cells, u, v, w, x, origin, spacing, shape, periodic, cell_out, mac_ou
     ``u, v, w`` (face-field shapes of :mod:`dpm.grid` with a trailing axis km) into ``mac_out``
     (n, km, 3), component a from the a-faces. Either stack may be empty (k = 0). Each particle's
     six one-axis stencils are computed once for all the fields. Units of the fields."""
+    ix, iy, iz = 1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]
     for p in prange(x.shape[0]):
-        cx0, cx1, cfx, ux0, ux1, ufx = _axis_nodes(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
-        cy0, cy1, cfy, uy0, uy1, ufy = _axis_nodes(x[p, 1], origin[1], spacing[1], shape[1], periodic[1])
-        cz0, cz1, cfz, uz0, uz1, ufz = _axis_nodes(x[p, 2], origin[2], spacing[2], shape[2], periodic[2])
+        cx0, cx1, cfx, ux0, ux1, ufx = _axis_nodes(x[p, 0], origin[0], ix, shape[0], periodic[0])
+        cy0, cy1, cfy, uy0, uy1, ufy = _axis_nodes(x[p, 1], origin[1], iy, shape[1], periodic[1])
+        cz0, cz1, cfz, uz0, uz1, ufz = _axis_nodes(x[p, 2], origin[2], iz, shape[2], periodic[2])
         for m in range(cells.shape[3]):
             cell_out[p, m] = _trilinear(cells, m, cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
         for m in range(u.shape[3]):
@@ -196,10 +216,10 @@ def gather(cells, u, v, w, x, origin, spacing, shape, periodic, cell_out, mac_ou
 
 
 @numba.njit(inline="always", **_JIT)
-def _slab(xa, o, h, n, periodic):
-    """The x-slab (two cells wide) of coordinate xa; a parcel outside a non-periodic side goes to
-    the nearest slab."""
-    i = int(np.floor((xa - o) / h))
+def _slab(xa, o, inv_h, n, periodic):
+    """The x-slab (two cells wide) of coordinate xa (``inv_h`` = 1 / cell size); a parcel outside
+    a non-periodic side goes to the nearest slab."""
+    i = int(np.floor(_coordinate(xa, o, inv_h)))
     i = i % n if periodic else min(max(i, 0), n - 1)
     return i >> 1
 
@@ -220,10 +240,11 @@ def slab_bins(x, origin, spacing, shape, periodic):
     """
     n = x.shape[0]
     n_slab = (shape[0] + 1) // 2
+    inv_h = 1.0 / spacing[0]
     start = np.zeros(n_slab + 2, np.int64)
     first_descent, previous = 0, 0
     while first_descent < n:            # while in slab order: count, store nothing
-        s = _slab(x[first_descent, 0], origin[0], spacing[0], shape[0], periodic[0])
+        s = _slab(x[first_descent, 0], origin[0], inv_h, shape[0], periodic[0])
         if s < previous:
             break
         start[s + 1] += 1
@@ -237,7 +258,7 @@ def slab_bins(x, origin, spacing, shape, periodic):
     counts_before = start.copy()
     later = np.empty(n - first_descent, np.int64)     # slabs from the first descent on
     for r in range(n - first_descent):
-        s = _slab(x[first_descent + r, 0], origin[0], spacing[0], shape[0], periodic[0])
+        s = _slab(x[first_descent + r, 0], origin[0], inv_h, shape[0], periodic[0])
         later[r] = s
         start[s + 1] += 1
     for s in range(n_slab + 1):
@@ -261,6 +282,7 @@ def _scatter(fields, m, a, i0, i1, fx, j0, j1, fy, k0, k1, fz):
     """Add ``a`` times the trilinear weights of the stencil to field m of ``fields``."""
     gx, gy, gz = (1.0 - fx) * a, 1.0 - fy, 1.0 - fz
     fx = fx * a
+    m = _U(m)
     fields[i0, j0, k0, m] += gx * gy * gz
     fields[i0, j0, k1, m] += gx * gy * fz
     fields[i0, j1, k0, m] += gx * fy * gz
@@ -272,10 +294,10 @@ def _scatter(fields, m, a, i0, i1, fx, j0, j1, fy, k0, k1, fz):
 
 
 @numba.njit(inline="always", **_JIT)
-def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, spacing, shape, periodic):
-    cx0, cx1, cfx, ux0, ux1, ufx = _axis_nodes(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
-    cy0, cy1, cfy, uy0, uy1, ufy = _axis_nodes(x[p, 1], origin[1], spacing[1], shape[1], periodic[1])
-    cz0, cz1, cfz, uz0, uz1, ufz = _axis_nodes(x[p, 2], origin[2], spacing[2], shape[2], periodic[2])
+def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, inv_h, shape, periodic):
+    cx0, cx1, cfx, ux0, ux1, ufx = _axis_nodes(x[p, 0], origin[0], inv_h[0], shape[0], periodic[0])
+    cy0, cy1, cfy, uy0, uy1, ufy = _axis_nodes(x[p, 1], origin[1], inv_h[1], shape[1], periodic[1])
+    cz0, cz1, cfz, uz0, uz1, ufz = _axis_nodes(x[p, 2], origin[2], inv_h[2], shape[2], periodic[2])
     for m in range(cells.shape[3]):
         _scatter(cells, m, cell_q[p, m], cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
     for m in range(u.shape[3]):
@@ -285,11 +307,11 @@ def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, spacing, shape, pe
 
 
 @numba.njit(inline="always", **_JIT)
-def _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, spacing, shape, periodic):
+def _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, inv_h, shape, periodic):
     """:func:`_scatter_one` of every parcel of slab s, in the order of ``order`` (empty: identity)."""
     identity = order.shape[0] == 0
     for r in range(start[s], start[s + 1]):
-        _scatter_one(cells, cell_q, u, v, w, mac_q, x, r if identity else order[r], origin, spacing, shape, periodic)
+        _scatter_one(cells, cell_q, u, v, w, mac_q, x, r if identity else order[r], origin, inv_h, shape, periodic)
 
 
 @numba.njit(**_JIT_GRID)
@@ -302,14 +324,15 @@ def scatter(cells, cell_q, u, v, w, mac_q, x, order, start, colourable, origin, 
     axis: face n is overwritten with face 0 afterwards). The summation order at every node
     depends only on the particles' order, never on the thread count."""
     n_slab = start.shape[0] - 2
+    inv_h = 1.0 / spacing
     if colourable:
         for colour in range(2):
             for t in prange((n_slab - colour + 1) // 2):
-                _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, colour + 2 * t, origin, spacing, shape,
+                _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, colour + 2 * t, origin, inv_h, shape,
                               periodic)
     else:
         for s in range(n_slab):
-            _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, spacing, shape, periodic)
+            _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, inv_h, shape, periodic)
     for a, field in enumerate((u, v, w)):
         _copy_periodic_face_images(field, a, shape, periodic)
 
@@ -341,7 +364,8 @@ def _phi1_phi2(r):
     if r < 1e-4:
         return 1.0 - r / 2.0 + r * r / 6.0, 0.5 - r / 6.0 + r * r / 24.0
     em1 = 1.0 if r > _R_SATURATED else -np.expm1(-r)
-    return em1 / r, (r - em1) / (r * r)
+    inv_r = 1.0 / r     # one division for both
+    return em1 * inv_r, (r - em1) * inv_r * inv_r
 
 
 @numba.njit(**_JIT_PAR)

@@ -102,6 +102,20 @@ class Walls:
         _distances(self.packed, np.ascontiguousarray(x, np.float64), out)
         return out
 
+    def near_cells(self, grid, reach: float) -> np.ndarray:
+        """(nx, ny, nz) bool: the cells of ``grid`` from which a point that moves less than one
+        cell along every axis may end within ``reach`` (m) of a wall, so that a pass over parcels
+        tests the walls for those alone (six box walls cost ~15 ns a parcel,
+        benchmarks/dpm_particles.md).
+        A wall's signed distance changes by at most the distance a point moves, and such a point
+        starts within half a cell diagonal of its cell's centre and moves less than one diagonal:
+        a cell is marked where some wall is nearer its centre than reach + 1.5 diagonals."""
+        centres = np.stack(np.meshgrid(*(grid.cell_centres(a) for a in range(3)), indexing="ij"), axis=-1)
+        if not len(self):
+            return np.zeros(grid.shape, np.bool_)
+        gap = self.distances(centres.reshape(-1, 3)).min(axis=1).reshape(grid.shape)
+        return gap < reach + 1.5 * float(np.linalg.norm(grid.spacing))
+
     def check_particles(self, particles, max_overlap: float) -> None:
         """Reject particles whose centre is behind a wall, or that overlap a wall by more than
         ``max_overlap`` times their diameter (beyond the range of a contact model)."""

@@ -8,7 +8,7 @@ from scipy.optimize import brentq
 from dpm.collisions import CollisionModelError, ParticleForcing, make_collision_model
 from dpm.grid import Grid
 from dpm.particles import Particles
-from dpm.walls import Walls
+from dpm.walls import Cylinder, Walls
 
 # the seed's channel suspension (DESIGN.md section 5): glass in glycerol/water
 D, RHO_P, RHO_F, ETA, G = 73e-6, 2540.0, 1220.0, 0.1, 9.81
@@ -173,3 +173,44 @@ def test_deep_bed_is_held_at_close_packing():
     assert abs(p.v[:, 2]).mean() < 0.02 * U_STOKES                  # at rest
     assert p.n == n and model.theta.sum() * grid.cell_volume == pytest.approx(volume0, rel=1e-12)
     assert np.all((p.x[:, 2] > 0) & (p.x[:, 2] < CHANNEL_H))
+
+
+@pytest.mark.unit
+def test_walls_are_out_of_reach_from_the_cells_not_marked_near_them():
+    """Walls.near_cells: a point in an unmarked cell that moves less than a cell along every axis
+    stays farther than the reach from every wall (box planes and a cylinder), and the cells the
+    walls cross are marked."""
+    grid = Grid.from_box((-3e-3, -3e-3, 0), (3e-3, 3e-3, 2e-3), (48, 48, 8), (False, False, True))
+    walls = Walls.box(grid) + Walls([Cylinder((0, 0, 0), (0, 0, 1), 0.6e-3, inside=False)])
+    reach = 40e-6
+    near = walls.near_cells(grid, reach)
+    assert near.any() and not near.all()
+    rng = np.random.default_rng(5)
+    cells = np.argwhere(~near)[rng.integers(0, (~near).sum(), 20000)]
+    h = np.asarray(grid.spacing)
+    start = grid.origin + (cells + rng.random(cells.shape)) * h
+    end = start + (2 * rng.random(start.shape) - 1) * 0.999 * h
+    assert walls.distances(end).min() > reach
+    on_cylinder = np.array([[0.6e-3, 0.0, 1e-3], [0.0, -0.6e-3, 0.5e-3]])
+    idx = np.floor((on_cylinder - grid.origin) / h).astype(int)
+    assert near[tuple(idx.T)].all()
+
+
+@pytest.mark.unit
+def test_skipping_the_walls_far_from_parcels_changes_nothing():
+    """The update pass tests the walls only for parcels near them: a settling column gives the
+    same positions and velocities, to the bit, as testing every parcel every step."""
+    def run(test_every_parcel):
+        grid, p, model, forcing = _channel_column(0.1, 10, 0.05)
+        p.v[:] = np.random.default_rng(3).normal(scale=5 * U_STOKES, size=p.v.shape)   # parcels reaching the walls
+        if test_every_parcel:
+            model._near_wall = lambda grid, particles: np.ones(grid.shape, np.bool_)
+        bounced = 0
+        for _ in range(20):
+            model.advance(p, grid, forcing, 0.05)
+            bounced += np.count_nonzero(p.x[:, 2] == D / 2) + np.count_nonzero(p.x[:, 1] == D / 2)
+        return p, bounced
+    (skipping, bounced), (every, _) = run(False), run(True)
+    assert bounced > 100
+    np.testing.assert_array_equal(skipping.x, every.x)
+    np.testing.assert_array_equal(skipping.v, every.v)

@@ -178,21 +178,21 @@ def _face_value(s_lo, s_hi, t_lo, t_hi, h, wall, away, live):
 
 
 @numba.njit(inline="always", **_JIT)
-def _limited_packing(force, rho, v, uf, inv_tau, accel_ext, step, restitution):
-    """One component of a_pack = force / rho_p, limited so that the velocity change it causes
-    over the step, dv = a step (step = dt phi1(dt / tau)), is minmod(dv, -(1 + e) v_0), v_0 the
-    velocity the push would give without it (module docstring, step 2). Returns a_pack (m/s^2)
-    and whether it was limited (0 or 1)."""
-    a = force / rho
+def _limited_packing(force, inv_rho, v, uf, inv_tau, accel_ext, step, inv_step, restitution):
+    """One component of a_pack = force / rho_p (``inv_rho`` = 1 / rho_p), limited so that the
+    velocity change it causes over the step, dv = a step (step = dt phi1(dt / tau), ``inv_step``
+    its inverse), is minmod(dv, -(1 + e) v_0), v_0 the velocity the push would give without it
+    (module docstring, step 2). Returns a_pack (m/s^2) and whether it was limited (0 or 1).
+    Selects, not jumps: which case applies follows the random sign of v_0, so a jump is
+    mispredicted about every other parcel."""
+    a = force * inv_rho
     v0 = v + step * (uf * inv_tau + accel_ext - inv_tau * v)
     bound = -(1.0 + restitution) * v0     # the largest change allowed: stop, or bounce e v0
     dv = a * step
-    if dv * bound <= 0.0:
-        if a != 0.0:
-            return 0.0, 1
-    elif abs(dv) > abs(bound):
-        return bound / step, 1
-    return a, 0
+    stop = dv * bound <= 0.0              # along the motion: stopped
+    cap = abs(dv) > abs(bound)            # against it, beyond the bound: capped at it
+    limited = (stop & (a != 0.0)) | (~stop & cap)
+    return 0.0 if stop else (bound * inv_step if cap else a), int(limited)
 
 
 @numba.njit(**_JIT)
@@ -211,7 +211,7 @@ def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coe
     """Collision damping towards ``u_bar`` (3-tuple, m/s) and stochastic return to isotropy of
     parcel p, in place (steps 3-4); ``theta`` and ``variance`` (u'^2, m^2/s^2) at the parcel."""
     u_rms = np.sqrt(max(variance, 0.0))
-    rate = a_coef * 6.0 * theta * u_rms / d * theta_cp / max(theta_cp - theta, _SMALL)
+    rate = a_coef * 6.0 * theta * u_rms * theta_cp / (d * max(theta_cp - theta, _SMALL))
     x = dt * rate
     keep = x / (x + 2.0)
     for c in range(3):
@@ -234,12 +234,15 @@ def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coe
 
 @numba.njit(parallel=True, **_JIT)
 def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, shape, periodic, uf, inv_tau, accel_ext,
-                   theta_cp, a_coef, dt, isotropy, seed, step, restitution, walls, wall_restitution, limited, drag):
+                   theta_cp, a_coef, dt, isotropy, seed, step, restitution, walls, near_wall, wall_restitution, limited,
+                   drag):
     """Steps 3-7 but the wrapping for every parcel in one pass: the cell state and the face
     fields interpolated to the parcel, damping and isotropy, the limited packing acceleration,
     the exact drag push (:func:`dpm.kernels.push_one`), the projection out of over-packed cells
     and the bounce off ``walls`` (:func:`dpm.walls.reflect_one`), in place; the mean drag force
-    over the step into ``drag`` (n, 3), N.
+    over the step into ``drag`` (n, 3), N. The walls are tested for a parcel that starts in a
+    cell of ``near_wall`` (:meth:`dpm.walls.Walls.near_cells`), outside the grid, or moves a cell
+    or more along some axis, and skipped for the others (none of which can reach a wall).
     ``q`` holds what each parcel deposited (:func:`parcel_moments`; its mass is ``q[:, 1]``),
     ``state`` the cell fields of :func:`cell_state` and ``fu, fv, fw`` what
     :func:`packing_force_on_faces` put on the faces: the packing force per unit volume (Pa/m)
@@ -249,10 +252,12 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
     was limited in ``limited[0]``."""
     project = fu.shape[3] > 1
     count = 0
+    ix, iy, iz = 1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]
     for p in prange(x.shape[0]):
-        cx0, cx1, cfx, ux0, ux1, ufx = kernels._axis_nodes(x[p, 0], origin[0], spacing[0], shape[0], periodic[0])
-        cy0, cy1, cfy, uy0, uy1, ufy = kernels._axis_nodes(x[p, 1], origin[1], spacing[1], shape[1], periodic[1])
-        cz0, cz1, cfz, uz0, uz1, ufz = kernels._axis_nodes(x[p, 2], origin[2], spacing[2], shape[2], periodic[2])
+        start = (x[p, 0], x[p, 1], x[p, 2])
+        cx0, cx1, cfx, ux0, ux1, ufx = kernels._axis_nodes(x[p, 0], origin[0], ix, shape[0], periodic[0])
+        cy0, cy1, cfy, uy0, uy1, ufy = kernels._axis_nodes(x[p, 1], origin[1], iy, shape[1], periodic[1])
+        cz0, cz1, cfz, uz0, uz1, ufz = kernels._axis_nodes(x[p, 2], origin[2], iz, shape[2], periodic[2])
         cell = (cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
         u_bar = (kernels._trilinear(state, 1, *cell), kernels._trilinear(state, 2, *cell),
                  kernels._trilinear(state, 3, *cell))
@@ -264,10 +269,11 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
         force = (kernels._trilinear(fu, 0, *x_faces), kernels._trilinear(fv, 0, *y_faces),
                  kernels._trilinear(fw, 0, *z_faces))
         phi1, phi2 = kernels._phi1_phi2(dt * inv_tau[p])
+        inv_rho, inv_step = 1.0 / rho[p], 1.0 / (dt * phi1)    # one division each for the three components
         hit = 0
         for c in range(3):
-            a, was_limited = _limited_packing(force[c], rho[p], v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
-                                              dt * phi1, restitution)
+            a, was_limited = _limited_packing(force[c], inv_rho, v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
+                                              dt * phi1, inv_step, restitution)
             hit = max(hit, was_limited)
             drag[p, c] = q[p, 1] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + a, phi1,
                                                     phi2, dt, True)
@@ -275,7 +281,12 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
             x[p, 0] += PROJECTION * spacing[0] * spacing[0] * kernels._trilinear(fu, 1, *x_faces)
             x[p, 1] += PROJECTION * spacing[1] * spacing[1] * kernels._trilinear(fv, 1, *y_faces)
             x[p, 2] += PROJECTION * spacing[2] * spacing[2] * kernels._trilinear(fw, 1, *z_faces)
-        reflect_one(walls, x, v, p, 0.5 * d[p], wall_restitution)
+        # the face stencil's lower node is the parcel's cell; upper = lower only outside the grid
+        outside = ux0 == ux1 or uy0 == uy1 or uz0 == uz1
+        far = (abs(x[p, 0] - start[0]) >= spacing[0] or abs(x[p, 1] - start[1]) >= spacing[1]
+               or abs(x[p, 2] - start[2]) >= spacing[2])
+        if outside or far or near_wall[ux0, uy0, uz0]:
+            reflect_one(walls, x, v, p, 0.5 * d[p], wall_restitution)
         count += hit
     limited[0] += count
 
@@ -336,6 +347,7 @@ class MPPIC(CollisionModel):
         #: theta of every cell in the last step (a view of a work array: valid until the next step)
         self.theta = None
         self._work_key, self._work = None, None
+        self._near_key, self._near = None, None
 
     def state_arrays(self) -> dict:
         return {"step": np.array(self.step), "limited": self.limited.copy()}   # the step seeds the isotropy
@@ -367,10 +379,20 @@ class MPPIC(CollisionModel):
         update_parcels(x, particles.v, particles.d, particles.rho, particles.ids, b["q"], state, *faces, origin,
                        spacing, shape, periodic, forcing.uf, forcing.inv_tau, forcing.accel, self.close_packing,
                        self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution,
-                       self.walls.packed, self.wall_restitution, self.limited, drag)
+                       self.walls.packed, self._near_wall(grid, particles), self.wall_restitution, self.limited,
+                       drag)
         self.step += 1
         particles.wrap_periodic(grid)      # the rest of finish_step: the walls were done in the pass
         return drag
+
+    def _near_wall(self, grid, particles) -> np.ndarray:
+        """:meth:`dpm.walls.Walls.near_cells` for the largest parcel radius, kept while the grid
+        stays and no larger parcel comes."""
+        reach = 0.5 * float(particles.d.max()) if particles.n else 0.0
+        key = (grid.shape, grid.origin, grid.spacing)
+        if self._near_key is None or self._near_key[0] != key or self._near_key[1] < reach:
+            self._near_key, self._near = (key, reach), self.walls.near_cells(grid, reach)
+        return self._near
 
     def _buffers(self, n, grid) -> dict:
         """The step's work arrays, kept from step to step while the parcel count and grid stay."""
