@@ -75,16 +75,16 @@ def _coordinate(xa, o, inv_h):
 
 
 @numba.njit(**_JIT)
-def _cell_along(xa, o, inv_h, n, periodic):
-    """Cell index of coordinate xa along one axis (``inv_h`` = 1 / cell size); -1 if outside a
-    non-periodic axis."""
-    s = _coordinate(xa, o, inv_h)
-    i = int(np.floor(s))
+def _cell_along(xa, o, h, inv_h, n, periodic):
+    """Cell index of coordinate xa along one axis of cells of size h (``inv_h`` = 1 / h); -1 if
+    outside a non-periodic axis."""
+    i = int(np.floor(_coordinate(xa, o, inv_h)))
     if periodic:
         return i % n
     if i < 0 or i >= n:
-        # a centre exactly on the upper wall still belongs to the last cell
-        return n - 1 if s == n else -1
+        # a centre exactly on the upper wall still belongs to the last cell (tested in metres: the
+        # product by inv_h may round a point on the wall past it)
+        return n - 1 if (i == n and xa <= o + n * h) else -1
     return i
 
 
@@ -95,9 +95,9 @@ def locate(x, origin, spacing, shape, periodic, cell):
     ny, nz = shape[1], shape[2]
     inv_h = 1.0 / spacing
     for p in prange(x.shape[0]):
-        i = _cell_along(x[p, 0], origin[0], inv_h[0], shape[0], periodic[0])
-        j = _cell_along(x[p, 1], origin[1], inv_h[1], shape[1], periodic[1])
-        k = _cell_along(x[p, 2], origin[2], inv_h[2], shape[2], periodic[2])
+        i = _cell_along(x[p, 0], origin[0], spacing[0], inv_h[0], shape[0], periodic[0])
+        j = _cell_along(x[p, 1], origin[1], spacing[1], inv_h[1], shape[1], periodic[1])
+        k = _cell_along(x[p, 2], origin[2], spacing[2], inv_h[2], shape[2], periodic[2])
         cell[p] = -1 if (i < 0 or j < 0 or k < 0) else (i * ny + j) * nz + k
 
 
