@@ -198,17 +198,24 @@ def test_walls_are_out_of_reach_from_the_cells_not_marked_near_them():
 
 @pytest.mark.unit
 def test_skipping_the_walls_far_from_parcels_changes_nothing():
-    """The update pass tests the walls only for parcels near them: a settling column gives the
-    same positions and velocities, to the bit, as testing every parcel every step."""
+    """The update pass tests the walls only for parcels near them: ballistic parcels crossing a
+    box whose interior cells are not marked (some moving more than a cell a step) give the same
+    positions and velocities, to the bit, as testing every parcel every step."""
+    grid = Grid.from_box((0, 0, 0), (2e-3, 2e-3, 4e-3), (16, 16, 32))
+    walls = Walls.box(grid)
+    assert not walls.near_cells(grid, D / 2).all()
+
     def run(test_every_parcel):
-        grid, p, model, forcing = _channel_column(0.1, 10, 0.05)
-        p.v[:] = np.random.default_rng(3).normal(scale=5 * U_STOKES, size=p.v.shape)   # parcels reaching the walls
+        p, forcing = _suspension(0.02, grid, seed=4)
+        p.v[:] = np.random.default_rng(3).normal(scale=2e-3, size=p.v.shape)   # ~1 cell a step at dt 0.05 s
+        forcing.inv_tau[:] = 0.0                                               # no drag: they keep moving
+        model = make_collision_model("mppic", walls, seed=1)
         if test_every_parcel:
             model._near_wall = lambda grid, particles: np.ones(grid.shape, np.bool_)
         bounced = 0
         for _ in range(20):
             model.advance(p, grid, forcing, 0.05)
-            bounced += np.count_nonzero(p.x[:, 2] == D / 2) + np.count_nonzero(p.x[:, 1] == D / 2)
+            bounced += np.count_nonzero(np.isclose(walls.distances(p.x), D / 2, rtol=0, atol=1e-12))
         return p, bounced
     (skipping, bounced), (every, _) = run(False), run(True)
     assert bounced > 100
