@@ -46,6 +46,11 @@ class Plane:
     def packed(self) -> np.ndarray:
         return np.r_[self.kind, np.asarray(self.point, float), _unit("normal", self.normal), 0.0, 1.0]
 
+    def largest_change(self, extent) -> float:
+        """The most the signed distance (m) changes when a point moves less than ``extent[a]`` (m)
+        along every axis a: the move's component along the normal."""
+        return float(np.abs(_unit("normal", self.normal)) @ np.asarray(extent, np.float64))
+
 
 @dataclass(frozen=True)
 class Cylinder:
@@ -64,6 +69,11 @@ class Cylinder:
             raise WallError(f"cylinder radius must be > 0 m, got {self.radius}")
         return np.r_[self.kind, np.asarray(self.point, float), _unit("axis", self.axis), self.radius,
                      1.0 if self.inside else -1.0]
+
+    def largest_change(self, extent) -> float:
+        """As :meth:`Plane.largest_change`: the distance from the axis changes by at most the
+        length of the move."""
+        return float(np.linalg.norm(extent))
 
 
 #: wall types by the name a scene uses
@@ -107,14 +117,17 @@ class Walls:
         cell along every axis may end within ``reach`` (m) of a wall, so that a pass over parcels
         tests the walls for those alone (six box walls cost ~15 ns a parcel,
         benchmarks/dpm_particles.md).
-        A wall's signed distance changes by at most the distance a point moves, and such a point
-        starts within half a cell diagonal of its cell's centre and moves less than one diagonal:
-        a cell is marked where some wall is nearer its centre than reach + 1.5 diagonals."""
-        centres = np.stack(np.meshgrid(*(grid.cell_centres(a) for a in range(3)), indexing="ij"), axis=-1)
+        Such a point starts within half a cell of its cell's centre and moves less than a cell
+        along each axis, 1.5 cells from the centre in all: a cell is marked where some wall is
+        nearer its centre than reach plus the most that wall's distance changes over such a move
+        (:meth:`Plane.largest_change`: 1.5 cells along a plane's normal, which marks 2 cells next
+        to a box face, against 3 for a bound of 1.5 cell diagonals)."""
         if not len(self):
             return np.zeros(grid.shape, np.bool_)
-        gap = self.distances(centres.reshape(-1, 3)).min(axis=1).reshape(grid.shape)
-        return gap < reach + 1.5 * float(np.linalg.norm(grid.spacing))
+        centres = np.stack(np.meshgrid(*(grid.cell_centres(a) for a in range(3)), indexing="ij"), axis=-1)
+        travel = np.array([w.largest_change(1.5 * np.asarray(grid.spacing, np.float64)) for w in self.walls])
+        gap = (self.distances(centres.reshape(-1, 3)) - travel).min(axis=1).reshape(grid.shape)
+        return gap < reach
 
     def check_particles(self, particles, max_overlap: float) -> None:
         """Reject particles whose centre is behind a wall, or that overlap a wall by more than
