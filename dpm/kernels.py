@@ -13,7 +13,7 @@ offset 0 along ``a`` and 0.5 across, as documented in :mod:`dpm.grid`.
 Stacked fields. :func:`gather` and :func:`scatter` take kc cell-centred fields stacked on a
 trailing axis, ``(nx, ny, nz, kc)``, and km MAC vector fields as three face stacks
 ``(nx + 1, ny, nz, km)``, ``(nx, ny + 1, nz, km)``, ``(nx, ny, nz + 1, km)``, all in one pass over
-the particles: each particle's cell-centred and face stencils are computed once (one division per
+the particles: each particle's cell-centred and face stencils are computed once (one multiplication per
 axis) for every field (DESIGN.md section 5: separate passes per field cost a stencil, a sweep of
 the particles and a launch each). The wrappers at the end of the module take plain
 ``(nx, ny, nz)`` and MAC face arrays.
@@ -186,13 +186,38 @@ def _axis_nodes(xa, o, inv_h, n, periodic):
 
 @numba.njit(**_JIT)
 def _trilinear(fields, m, i0, i1, fx, j0, j1, fy, k0, k1, fz):
-    """Field m of ``fields`` at the point with stencil (i0, i1, fx), (j0, j1, fy), (k0, k1, fz)."""
+    """Field m of ``fields`` at the point with stencil (i0, i1, fx), (j0, j1, fy), (k0, k1, fz),
+    as a nested product: 14 multiplications, against 20 for :func:`_corner_weights` and
+    :func:`_weighted`, which pay off from two fields on one stencil."""
     gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
     m = _U(m)
     return (gx * (gy * (gz * fields[i0, j0, k0, m] + fz * fields[i0, j0, k1, m])
                   + fy * (gz * fields[i0, j1, k0, m] + fz * fields[i0, j1, k1, m]))
             + fx * (gy * (gz * fields[i1, j0, k0, m] + fz * fields[i1, j0, k1, m])
                     + fy * (gz * fields[i1, j1, k0, m] + fz * fields[i1, j1, k1, m])))
+
+
+@numba.njit(**_JIT)
+def _corner_weights(fx, fy, fz, scale):
+    """``scale`` times the eight trilinear weights of the stencil with upper-node weights fx, fy,
+    fz: corner (a, b, c), 1 for the upper node along that axis, at position 4 a + 2 b + c.
+    Computed once for all the fields on one stencil (the 5 cell states, the 6 moments)."""
+    gx, gy, gz = (1.0 - fx) * scale, 1.0 - fy, 1.0 - fz
+    fx = fx * scale
+    w00, w01, w10, w11 = gx * gy, gx * fy, fx * gy, fx * fy
+    return (w00 * gz, w00 * fz, w01 * gz, w01 * fz, w10 * gz, w10 * fz, w11 * gz, w11 * fz)
+
+
+@numba.njit(**_JIT)
+def _weighted(fields, m, i0, i1, j0, j1, k0, k1, w):
+    """Field m of ``fields`` interpolated with the corner weights ``w`` (:func:`_corner_weights`)
+    on the nodes i0, i1 x j0, j1 x k0, k1."""
+    m = _U(m)
+    # summed as a tree, not left to right: three dependent additions instead of seven
+    return (((w[0] * fields[i0, j0, k0, m] + w[1] * fields[i0, j0, k1, m])
+             + (w[2] * fields[i0, j1, k0, m] + w[3] * fields[i0, j1, k1, m]))
+            + ((w[4] * fields[i1, j0, k0, m] + w[5] * fields[i1, j0, k1, m])
+               + (w[6] * fields[i1, j1, k0, m] + w[7] * fields[i1, j1, k1, m])))
 
 
 @numba.njit(**_JIT_PAR)
@@ -278,19 +303,18 @@ def slab_bins(x, origin, spacing, shape, periodic):
 
 
 @numba.njit(**_JIT)
-def _scatter(fields, m, a, i0, i1, fx, j0, j1, fy, k0, k1, fz):
-    """Add ``a`` times the trilinear weights of the stencil to field m of ``fields``."""
-    gx, gy, gz = (1.0 - fx) * a, 1.0 - fy, 1.0 - fz
-    fx = fx * a
+def _scatter(fields, m, a, i0, i1, j0, j1, k0, k1, w):
+    """Add ``a`` times the corner weights ``w`` (:func:`_corner_weights`) to field m of ``fields``
+    on the nodes i0, i1 x j0, j1 x k0, k1."""
     m = _U(m)
-    fields[i0, j0, k0, m] += gx * gy * gz
-    fields[i0, j0, k1, m] += gx * gy * fz
-    fields[i0, j1, k0, m] += gx * fy * gz
-    fields[i0, j1, k1, m] += gx * fy * fz
-    fields[i1, j0, k0, m] += fx * gy * gz
-    fields[i1, j0, k1, m] += fx * gy * fz
-    fields[i1, j1, k0, m] += fx * fy * gz
-    fields[i1, j1, k1, m] += fx * fy * fz
+    fields[i0, j0, k0, m] += a * w[0]
+    fields[i0, j0, k1, m] += a * w[1]
+    fields[i0, j1, k0, m] += a * w[2]
+    fields[i0, j1, k1, m] += a * w[3]
+    fields[i1, j0, k0, m] += a * w[4]
+    fields[i1, j0, k1, m] += a * w[5]
+    fields[i1, j1, k0, m] += a * w[6]
+    fields[i1, j1, k1, m] += a * w[7]
 
 
 @numba.njit(inline="always", **_JIT)
@@ -298,12 +322,15 @@ def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, inv_h, shape, peri
     cx0, cx1, cfx, ux0, ux1, ufx = _axis_nodes(x[p, 0], origin[0], inv_h[0], shape[0], periodic[0])
     cy0, cy1, cfy, uy0, uy1, ufy = _axis_nodes(x[p, 1], origin[1], inv_h[1], shape[1], periodic[1])
     cz0, cz1, cfz, uz0, uz1, ufz = _axis_nodes(x[p, 2], origin[2], inv_h[2], shape[2], periodic[2])
-    for m in range(cells.shape[3]):
-        _scatter(cells, m, cell_q[p, m], cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
+    if cells.shape[3] > 0:
+        cell = _corner_weights(cfx, cfy, cfz, 1.0)
+        for m in range(cells.shape[3]):
+            _scatter(cells, m, cell_q[p, m], cx0, cx1, cy0, cy1, cz0, cz1, cell)
+    # a face stack holds one or two fields: the amount is folded into the weights
     for m in range(u.shape[3]):
-        _scatter(u, m, mac_q[p, m, 0], ux0, ux1, ufx, cy0, cy1, cfy, cz0, cz1, cfz)
-        _scatter(v, m, mac_q[p, m, 1], cx0, cx1, cfx, uy0, uy1, ufy, cz0, cz1, cfz)
-        _scatter(w, m, mac_q[p, m, 2], cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz)
+        _scatter(u, m, 1.0, ux0, ux1, cy0, cy1, cz0, cz1, _corner_weights(ufx, cfy, cfz, mac_q[p, m, 0]))
+        _scatter(v, m, 1.0, cx0, cx1, uy0, uy1, cz0, cz1, _corner_weights(cfx, ufy, cfz, mac_q[p, m, 1]))
+        _scatter(w, m, 1.0, cx0, cx1, cy0, cy1, uz0, uz1, _corner_weights(cfx, cfy, ufz, mac_q[p, m, 2]))
 
 
 @numba.njit(inline="always", **_JIT)
@@ -397,17 +424,19 @@ def push(x, v, uf, inv_tau, accel, mass, dt, exact_position, drag_force):
         mass * ((v_new - v_old) / dt - accel); minus its sum is the momentum the fluid gains per
         unit time, so the exchange is conservative to round-off.
     """
+    inv_dt = 1.0 / dt
     for p in prange(x.shape[0]):
         phi1, phi2 = _phi1_phi2(dt * inv_tau[p])
         for c in range(3):
             drag_force[p, c] = mass[p] * push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2, dt,
-                                                  exact_position)
+                                                  inv_dt, exact_position)
 
 
 @numba.njit(inline="always", **_JIT)
-def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, dt, exact_position):
+def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, dt, inv_dt, exact_position):
     """Component c of particle p in :func:`push` (``uf``, ``inv_tau``, ``accel`` its values, phi1,
-    phi2 of ``dt * inv_tau``), in place; returns the drag force per unit mass (m/s^2)."""
+    phi2 of ``dt * inv_tau``, ``inv_dt`` = 1 / dt: a division per component costs as much as the
+    rest of the push), in place; returns the drag force per unit mass (m/s^2)."""
     forcing = uf * inv_tau + accel
     v_old = v[p, c]
     v_new = v_old + dt * phi1 * (forcing - inv_tau * v_old)
@@ -416,7 +445,7 @@ def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, dt, exact_position):
     else:
         x[p, c] += dt * v_new
     v[p, c] = v_new
-    return (v_new - v_old) / dt - accel
+    return (v_new - v_old) * inv_dt - accel
 
 
 # --- convenience wrappers on a dpm.grid.Grid --------------------------------------------------

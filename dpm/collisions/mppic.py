@@ -211,15 +211,17 @@ def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coe
     """Collision damping towards ``u_bar`` (3-tuple, m/s) and stochastic return to isotropy of
     parcel p, in place (steps 3-4); ``theta`` and ``variance`` (u'^2, m^2/s^2) at the parcel."""
     u_rms = np.sqrt(max(variance, 0.0))
-    rate = a_coef * 6.0 * theta * u_rms * theta_cp / (d * max(theta_cp - theta, _SMALL))
-    x = dt * rate
-    keep = x / (x + 2.0)
+    # x = dt / tau_D = top / bottom, and keep = x / (x + 2) = top / (top + 2 bottom): one division
+    # on every parcel's path instead of two (each ~4 ns), x itself only where a turn is possible
+    top = dt * a_coef * 6.0 * theta * u_rms * theta_cp
+    bottom = d * max(theta_cp - theta, _SMALL)
+    keep = top / (top + 2.0 * bottom)
     for c in range(3):
         v[p, c] += (u_bar[c] - v[p, c]) * keep
     # turn with probability 1 - e^-x <= x: a number u >= x needs no expm1 call (for x > 1e-10 the
     # rounded -expm1(-x) stays below x, so the outcome is the same as comparing with it)
     u = _hash_uniform(seed, ident, step, 0) if isotropy else 1.0
-    if isotropy and (u < x or x <= 1e-10) and u < -np.expm1(-x):
+    if isotropy and (u * bottom < top or top <= 1e-10 * bottom) and u < -np.expm1(-top / bottom):
         f0 = v[p, 0] - u_bar[0]
         f1 = v[p, 1] - u_bar[1]
         f2 = v[p, 2] - u_bar[2]
@@ -253,16 +255,17 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
     project = fu.shape[3] > 1
     count = 0
     ix, iy, iz = 1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]
+    inv_dt = 1.0 / dt
     for p in prange(x.shape[0]):
         start = (x[p, 0], x[p, 1], x[p, 2])
         cx0, cx1, cfx, ux0, ux1, ufx = kernels._axis_nodes(x[p, 0], origin[0], ix, shape[0], periodic[0])
         cy0, cy1, cfy, uy0, uy1, ufy = kernels._axis_nodes(x[p, 1], origin[1], iy, shape[1], periodic[1])
         cz0, cz1, cfz, uz0, uz1, ufz = kernels._axis_nodes(x[p, 2], origin[2], iz, shape[2], periodic[2])
-        cell = (cx0, cx1, cfx, cy0, cy1, cfy, cz0, cz1, cfz)
-        u_bar = (kernels._trilinear(state, 1, *cell), kernels._trilinear(state, 2, *cell),
-                 kernels._trilinear(state, 3, *cell))
-        _damp_and_isotropise(v, p, d[p], ids[p], kernels._trilinear(state, 0, *cell), u_bar,
-                             kernels._trilinear(state, 4, *cell), theta_cp, a_coef, dt, isotropy, seed, step)
+        cell = (cx0, cx1, cy0, cy1, cz0, cz1, kernels._corner_weights(cfx, cfy, cfz, 1.0))
+        u_bar = (kernels._weighted(state, 1, *cell), kernels._weighted(state, 2, *cell),
+                 kernels._weighted(state, 3, *cell))
+        _damp_and_isotropise(v, p, d[p], ids[p], kernels._weighted(state, 0, *cell), u_bar,
+                             kernels._weighted(state, 4, *cell), theta_cp, a_coef, dt, isotropy, seed, step)
         x_faces = (ux0, ux1, ufx, cy0, cy1, cfy, cz0, cz1, cfz)
         y_faces = (cx0, cx1, cfx, uy0, uy1, ufy, cz0, cz1, cfz)
         z_faces = (cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz)
@@ -276,7 +279,7 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
                                               dt * phi1, inv_step, restitution)
             hit = max(hit, was_limited)
             drag[p, c] = q[p, 1] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + a, phi1,
-                                                    phi2, dt, True)
+                                                    phi2, dt, inv_dt, True)
         if project:
             x[p, 0] += PROJECTION * spacing[0] * spacing[0] * kernels._trilinear(fu, 1, *x_faces)
             x[p, 1] += PROJECTION * spacing[1] * spacing[1] * kernels._trilinear(fv, 1, *y_faces)
