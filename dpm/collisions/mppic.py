@@ -212,7 +212,7 @@ def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coe
     parcel p, in place (steps 3-4); ``theta`` and ``variance`` (u'^2, m^2/s^2) at the parcel."""
     u_rms = np.sqrt(max(variance, 0.0))
     # x = dt / tau_D = top / bottom, and keep = x / (x + 2) = top / (top + 2 bottom): one division
-    # on every parcel's path instead of two (each ~4 ns), x itself only where a turn is possible
+    # on every parcel's path instead of two, x itself only where a turn is possible
     top = dt * a_coef * 6.0 * theta * u_rms * theta_cp
     bottom = d * max(theta_cp - theta, _SMALL)
     keep = top / (top + 2.0 * bottom)
