@@ -69,8 +69,8 @@ def _coordinate(xa, o, inv_h):
     """Coordinate xa (m) in cell sizes from the origin o along one axis, ``inv_h`` = 1 / h (1/m).
     Every kernel that places a particle on the grid computes it here, so that the slab of
     :func:`slab_bins` and the cells that :func:`scatter` writes agree to the last bit (the colouring
-    rests on it); by multiplication, as a division costs ~4 ns a particle and axis
-    (benchmarks/dpm_particles.md)."""
+    rests on it); by multiplication: a gather dividing per particle and axis took 2.94 ms against
+    2.59 at 1e5 particles (benchmarks/dpm_particles.md)."""
     return (xa - o) * inv_h
 
 

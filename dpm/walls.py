@@ -115,8 +115,8 @@ class Walls:
     def near_cells(self, grid, reach: float) -> np.ndarray:
         """(nx, ny, nz) bool: the cells of ``grid`` from which a point that moves less than one
         cell along every axis may end within ``reach`` (m) of a wall, so that a pass over parcels
-        tests the walls for those alone (six box walls cost ~15 ns a parcel,
-        benchmarks/dpm_particles.md).
+        tests the walls for those alone (the six box walls tested for every parcel cost 1.5 ms a
+        step at 1e5 parcels, benchmarks/dpm_particles.md).
         Such a point starts within half a cell of its cell's centre and moves less than a cell
         along each axis, 1.5 cells from the centre in all: a cell is marked where some wall is
         nearer its centre than reach plus the most that wall's distance changes over such a move
