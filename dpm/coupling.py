@@ -95,7 +95,7 @@ def _outer_by_stencil(index, weight, q, n_nodes):
 def _response_factor(dt, inv_tau, out):
     """phi_1(dt / tau) of the exponential integrator, exactly as :func:`dpm.kernels.push` uses it."""
     for p in range(inv_tau.shape[0]):
-        out[p] = kernels._phi1_phi2(dt * inv_tau[p])[0]
+        out[p] = kernels._exponential_factors(dt * inv_tau[p])[0]
 
 
 @dataclass

@@ -386,14 +386,20 @@ _R_SATURATED = 40.0
 
 
 @numba.njit(**_JIT)
-def _phi1_phi2(r):
-    """phi1 = (1 - e^-r) / r and phi2 = (r - 1 + e^-r) / r^2 of the exponential integrator,
-    by series for small r where the closed forms cancel."""
+def _exponential_factors(r):
+    """phi1 = (1 - e^-r) / r, phi2 = (r - 1 + e^-r) / r^2 of the exponential integrator and the
+    decay e^-r itself, by series for small r where the closed forms cancel. The decay is exactly
+    0 beyond _R_SATURATED, so that a saturated push lands exactly on the terminal velocity: as
+    1 - r phi1 it kept a rounding residue of v_old, which a velocity with no forcing along it
+    (a quiescent fluid's transverse components) carried down step by step, a factor ~1e-16 a
+    step, into subnormal numbers, each operation on which costs ~100 cycles (the bench's update
+    pass took 7.4 ms with them against 6.5 ms with them flushed to zero)."""
     if r < 1e-4:
-        return 1.0 - r / 2.0 + r * r / 6.0, 0.5 - r / 6.0 + r * r / 24.0
+        phi1 = 1.0 - r / 2.0 + r * r / 6.0
+        return phi1, 0.5 - r / 6.0 + r * r / 24.0, 1.0 - r * phi1
     em1 = 1.0 if r > _R_SATURATED else -np.expm1(-r)
     inv_r = 1.0 / r     # one division for both
-    return em1 * inv_r, (r - em1) * inv_r * inv_r
+    return em1 * inv_r, (r - em1) * inv_r * inv_r, 1.0 - em1
 
 
 @numba.njit(**_JIT_PAR)
@@ -427,20 +433,20 @@ def push(x, v, uf, inv_tau, accel, mass, dt, exact_position, drag_force):
     """
     inv_dt = 1.0 / dt
     for p in prange(x.shape[0]):
-        phi1, phi2 = _phi1_phi2(dt * inv_tau[p])
+        phi1, phi2, decay = _exponential_factors(dt * inv_tau[p])
         for c in range(3):
-            drag_force[p, c] = mass[p] * push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2, dt,
-                                                  inv_dt, exact_position)
+            drag_force[p, c] = mass[p] * push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2, decay,
+                                                  dt, inv_dt, exact_position)
 
 
 @numba.njit(inline="always", **_JIT)
-def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, dt, inv_dt, exact_position):
+def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, decay, dt, inv_dt, exact_position):
     """Component c of particle p in :func:`push` (``uf``, ``inv_tau``, ``accel`` its values, phi1,
-    phi2 of ``dt * inv_tau``, ``inv_dt`` = 1 / dt, so that no component divides), in place;
-    returns the drag force per unit mass (m/s^2)."""
+    phi2, decay of :func:`_exponential_factors` of ``dt * inv_tau``, ``inv_dt`` = 1 / dt, so that
+    no component divides), in place; returns the drag force per unit mass (m/s^2)."""
     forcing = uf * inv_tau + accel
     v_old = v[p, c]
-    v_new = v_old + dt * phi1 * (forcing - inv_tau * v_old)
+    v_new = decay * v_old + dt * phi1 * forcing      # v_inf + (v_old - v_inf) e^-r, v_inf = forcing tau
     if exact_position:
         x[p, c] += dt * (phi1 * v_old + dt * phi2 * forcing)
     else:

@@ -150,6 +150,28 @@ def test_push_follows_the_exact_solution_and_never_overshoots():
                                rtol=1e-9, atol=1e-12)
 
 
+def test_saturated_push_keeps_no_residue_of_the_old_velocity():
+    # dt / tau > 40: e^-r is below half an ulp, so the push must forget v_old: parcels in the
+    # same fluid velocity and forcing end with bit-identical velocities whatever they started
+    # with, and a component with no forcing at rest. A rounding residue of v_old (1 - r phi1 is
+    # not exactly 0) was carried down by ~1e-16 a step into subnormal numbers, which cost ~100
+    # cycles an operation.
+    n = 1000
+    rng = np.random.default_rng(9)
+    x, v = rng.random((n, 3)), rng.normal(size=(n, 3))
+    uf = np.tile([0.3, 0.0, -0.7], (n, 1))
+    accel = np.tile([0.0, -9.81, 0.0], (n, 1))
+    inv_tau = np.full(n, 2.7e5)
+    force = np.empty((n, 3))
+    kernels.push(x, v, uf, inv_tau, accel, np.ones(n), 1e-3, True, force)
+    assert np.all(v == v[0])
+    v[:, 1] = rng.normal(size=n)
+    uf[:, 1] = accel[:, 1] = 0.0
+    kernels.push(x, v, uf, inv_tau, accel, np.ones(n), 1e-3, True, force)
+    assert np.all(v[:, 1] == 0.0)
+    np.testing.assert_allclose(v[0], [0.3, 0.0, -0.7], rtol=1e-15)
+
+
 def test_drag_momentum_lost_by_particles_is_gained_by_the_grid():
     grid = _grid((True, False, False))
     rng = np.random.default_rng(8)

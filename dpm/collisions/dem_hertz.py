@@ -341,10 +341,10 @@ def _move(x, v, uf, inv_tau, accel, mass, h, drag_sum, origin, spacing, shape, p
     moved = 0
     inv_h = 1.0 / h
     for p in prange(x.shape[0]):
-        phi1, phi2 = kernels._phi1_phi2(h * inv_tau[p])
+        phi1, phi2, decay = kernels._exponential_factors(h * inv_tau[p])
         for c in range(3):
             drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2,
-                                                         h, inv_h, False)
+                                                         decay, h, inv_h, False)
         kernels.wrap_one(x, p, origin, spacing, shape, periodic)
         moved += _moved(x, x_ref, p, box, periodic, limit * limit)
     return moved > 0

@@ -178,15 +178,15 @@ def _face_value(s_lo, s_hi, t_lo, t_hi, h, wall, away, live):
 
 
 @numba.njit(inline="always", **_JIT)
-def _limited_packing(force, inv_rho, v, uf, inv_tau, accel_ext, step, inv_step, restitution):
+def _limited_packing(force, inv_rho, v, uf, inv_tau, accel_ext, step, inv_step, decay, restitution):
     """One component of a_pack = force / rho_p (``inv_rho`` = 1 / rho_p), limited so that the
     velocity change it causes over the step, dv = a step (step = dt phi1(dt / tau), ``inv_step``
     its inverse), is minmod(dv, -(1 + e) v_0), v_0 the velocity the push would give without it
-    (module docstring, step 2). Returns a_pack (m/s^2) and whether it was limited (0 or 1).
-    Selects, not jumps: which case applies follows the random sign of v_0, so a jump is
-    mispredicted about every other parcel."""
+    (module docstring, step 2; ``decay`` = e^(-dt / tau) as :func:`dpm.kernels.push_one` has it).
+    Returns a_pack (m/s^2) and whether it was limited (0 or 1). Selects, not jumps: which case
+    applies follows the random sign of v_0, so a jump is mispredicted about every other parcel."""
     a = force * inv_rho
-    v0 = v + step * (uf * inv_tau + accel_ext - inv_tau * v)
+    v0 = decay * v + step * (uf * inv_tau + accel_ext)
     bound = -(1.0 + restitution) * v0     # the largest change allowed: stop, or bounce e v0
     dv = a * step
     stop = dv * bound <= 0.0              # along the motion: stopped
@@ -271,15 +271,15 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
         z_faces = (cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz)
         force = (kernels._trilinear(fu, 0, *x_faces), kernels._trilinear(fv, 0, *y_faces),
                  kernels._trilinear(fw, 0, *z_faces))
-        phi1, phi2 = kernels._phi1_phi2(dt * inv_tau[p])
+        phi1, phi2, decay = kernels._exponential_factors(dt * inv_tau[p])
         inv_rho, inv_step = 1.0 / rho[p], 1.0 / (dt * phi1)    # one division each for the three components
         hit = 0
         for c in range(3):
             a, was_limited = _limited_packing(force[c], inv_rho, v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
-                                              dt * phi1, inv_step, restitution)
+                                              dt * phi1, inv_step, decay, restitution)
             hit = max(hit, was_limited)
             drag[p, c] = q[p, 1] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + a, phi1,
-                                                    phi2, dt, inv_dt, True)
+                                                    phi2, decay, dt, inv_dt, True)
         if project:
             x[p, 0] += PROJECTION * spacing[0] * spacing[0] * kernels._trilinear(fu, 1, *x_faces)
             x[p, 1] += PROJECTION * spacing[1] * spacing[1] * kernels._trilinear(fv, 1, *y_faces)
