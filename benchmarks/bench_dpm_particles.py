@@ -17,7 +17,8 @@ Paths (one "particle-step" = one particle advanced by one fluid step; DEM: by on
   must read and write, against a STREAM-like triad (a = b + s c, 24 B per element) timed here.
 
 Each MPPIC, DPM and DEM figure is the median of three successive timed repeats (the push and the
-triad: the best of five); each peer is one run of several seconds of timed steps.
+triad: the best of five); each peer is the median of three runs of several seconds of timed
+steps (its own figure spread by 50% between runs on this VM).
 
 Writes benchmarks/dpm_particles.md, .csv and .png, and the peers' records of the run to
 benchmarks/peers/peers.csv, .md and .json. Run:
@@ -56,6 +57,7 @@ from meshes.provenance import atomic_write_json, atomic_write_text, provenance  
 SEED = 6
 SORT_EVERY = 20
 REPEATS = 3                # timed repeats of each MPPIC, DPM and DEM measurement; the median is reported
+PEER_REPEATS = 3           # runs of each peer; the run with the median throughput is reported
 PUSH_BYTES = 184           # x, v, uf, accel (3 each), inv_tau, mass read; x, v, drag (3 each) written
 GRAVITY = 9.81
 # the settling box of benchmarks/peers/openfoam_case.py
@@ -272,11 +274,14 @@ def main(argv=None):
             print(f"peer {peer} ...", flush=True)
             head = {"peer": peer, "case": case, "path": run_peers.PROJECT_PATH[peer], "n": n}
             try:
-                r = call()
+                runs = sorted((call() for _ in range(PEER_REPEATS)), key=lambda run: run["particle_steps_per_s"])
             except Exception as exc:   # a missing or failing peer is reported, not fatal
                 peers.append({**head, "status": f"{type(exc).__name__}: {exc}".splitlines()[0]})
                 print(f"peer {peer}: {peers[-1]['status']}", flush=True)
                 continue
+            r = runs[len(runs) // 2]
+            r["notes"] = (f"{r.get('notes', '')}; the median of {len(runs)} runs, particle-steps/s per core "
+                          + " / ".join(f"{run['particle_steps_per_s']:.3g}" for run in runs))
             peers.append({**head, "status": "ok", **r})
             peers[-1]["particle_steps_per_cpu_s"] = run_peers.per_cpu_second(peers[-1])
             print(f"peer {peer}: {r['particle_steps_per_s']:.3g} particle-steps/s per core "
@@ -363,7 +368,8 @@ def write_outputs(rows, peers, bandwidth, prov):
              "Particle-steps per second (one particle advanced by one fluid step, or one DEM step); "
              "per core = divided by the threads (or MPI processes) used; per CPU-s = divided by the CPU "
              "seconds the process actually got (all threads), which discounts the other jobs on the machine. "
-             f"MPPIC, DPM and DEM: median of {REPEATS} timed repeats; push: best of 5. "
+             f"MPPIC, DPM and DEM: median of {REPEATS} timed repeats; push: best of 5; each peer: the run "
+             f"with the median throughput of {PEER_REPEATS}. "
              "Produced by "
              "`benchmarks/bench_dpm_particles.py`; the paths are described in its docstring.", "",
              f"Machine: {prov['machine']}, {prov['cpu']}; numba {prov['numba']} ({prov['threading_layer']}). "
