@@ -231,3 +231,33 @@ def test_slab_bins_is_the_stable_sort_by_slab(case):
     np.testing.assert_array_equal(order, expected)
     np.testing.assert_array_equal(start[:-1], np.searchsorted(slab[expected], np.arange(6)))
     assert start[-1] == 500 and colourable
+
+
+def test_cached_kernels_are_dropped_when_any_dpm_source_changes(tmp_path, monkeypatch):
+    # Numba keys a cached kernel on its own file: editing only the module it inlines from must
+    # still drop it (dpm._numba_cache)
+    from dpm._numba_cache import drop_stale_kernels
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    package = tmp_path / "pkg"
+    (package / "sub").mkdir(parents=True)
+    (package / "kernels.py").write_text("def f(): return 1\n")
+    (package / "sub" / "model.py").write_text("from pkg.kernels import f\n")
+
+    def cache():
+        files = [package / "sub" / "__pycache__" / "model.update-12.py311.nbi",
+                 package / "sub" / "__pycache__" / "model.update-12.py311.1.nbc"]
+        for path in files:
+            path.parent.mkdir(exist_ok=True)
+            path.write_bytes(b"compiled")
+        return files
+
+    files = cache()
+    assert drop_stale_kernels(package)                  # no record of the sources: dropped
+    assert not any(path.exists() for path in files)
+    files = cache()
+    assert not drop_stale_kernels(package)              # same sources: kept
+    assert all(path.exists() for path in files)
+    (package / "kernels.py").write_text("def f(): return 2\n")
+    assert drop_stale_kernels(package)                  # another module's source changed
+    assert not any(path.exists() for path in files)
