@@ -191,59 +191,54 @@ def pair_forces(x, v, omega, radius, mass, box, periodic, pair_row, partner, coe
             arm_2[k] = n0 * f1 - n1 * f0
 
 
-@numba.njit(**_JIT_FORCES)
-def gather_and_walls(x, v, omega, radius, mass, walls, wall_spring, coef, dt, row_start, tr_start, tr_pair,
-                     pair_force, pair_arm, accel_ext, accel):
-    """Per-particle pass: sum the pair forces on each particle (as row i, and with the opposite
-    sign as partner j), add its wall contacts, write the total acceleration ``accel`` (m/s^2)
-    and advance the angular velocity by the torque over dt (I = m d^2 / 10)."""
-    estar_w, gstar_w, alpha, mu_w = coef[2], coef[3], coef[4], coef[6]
-    ratio_w = np.sqrt(6.0 * gstar_w / estar_w)
-    for i in prange(x.shape[0]):
-        f0 = f1 = f2 = a0 = a1 = a2 = 0.0
-        for k in range(row_start[i], row_start[i + 1]):
-            f0 += pair_force[0, k]
-            f1 += pair_force[1, k]
-            f2 += pair_force[2, k]
-            a0 += pair_arm[0, k]
-            a1 += pair_arm[1, k]
-            a2 += pair_arm[2, k]
-        for r in range(tr_start[i], tr_start[i + 1]):
-            k = tr_pair[r]
-            f0 -= pair_force[0, k]
-            f1 -= pair_force[1, k]
-            f2 -= pair_force[2, k]
-            a0 += pair_arm[0, k]
-            a1 += pair_arm[1, k]
-            a2 += pair_arm[2, k]
-        a0, a1, a2 = a0 * radius[i], a1 * radius[i], a2 * radius[i]
-        for wall in range(walls.shape[0]):
-            dist, m0, m1, m2 = wall_gap(walls[wall], x[i, 0], x[i, 1], x[i, 2])
-            delta = radius[i] - dist
-            if delta <= 0.0:
-                wall_spring[i, wall, 0] = wall_spring[i, wall, 1] = wall_spring[i, wall, 2] = 0.0
-                continue
-            n0, n1, n2 = -m0, -m1, -m2                      # from the particle towards the wall
-            r = radius[i]
-            w0 = v[i, 0] + r * (omega[i, 1] * n2 - omega[i, 2] * n1)
-            w1 = v[i, 1] + r * (omega[i, 2] * n0 - omega[i, 0] * n2)
-            w2 = v[i, 2] + r * (omega[i, 0] * n1 - omega[i, 1] * n0)
-            g0, g1, g2, s0, s1, s2 = _contact(delta, r, mass[i], estar_w, gstar_w, ratio_w, alpha, mu_w, n0, n1, n2,
-                                              w0, w1, w2, wall_spring[i, wall, 0], wall_spring[i, wall, 1],
-                                              wall_spring[i, wall, 2], dt)
-            wall_spring[i, wall, 0], wall_spring[i, wall, 1], wall_spring[i, wall, 2] = s0, s1, s2
-            f0, f1, f2 = f0 + g0, f1 + g1, f2 + g2
-            a0 += r * (n1 * g2 - n2 * g1)
-            a1 += r * (n2 * g0 - n0 * g2)
-            a2 += r * (n0 * g1 - n1 * g0)
-        inv_m = 1.0 / mass[i]
-        accel[i, 0] = accel_ext[i, 0] + f0 * inv_m
-        accel[i, 1] = accel_ext[i, 1] + f1 * inv_m
-        accel[i, 2] = accel_ext[i, 2] + f2 * inv_m
-        inv_inertia = 10.0 * inv_m / (4.0 * radius[i] * radius[i])
-        omega[i, 0] += a0 * inv_inertia * dt
-        omega[i, 1] += a1 * inv_inertia * dt
-        omega[i, 2] += a2 * inv_inertia * dt
+@numba.njit(inline="always", **_JIT)
+def _contact_acceleration(i, x, v, omega, radius, mass, walls, wall_spring, estar_w, gstar_w, ratio_w, alpha, mu_w,
+                          dt, row_start, tr_start, tr_pair, pair_force, pair_arm):
+    """Sphere i's acceleration (m/s^2) from its contacts in :func:`forces_and_move`: the pair
+    forces summed (as row i, and with the opposite sign as partner j) and its wall contacts
+    added; its angular velocity advanced by the torque over dt (I = m d^2 / 10), in place."""
+    f0 = f1 = f2 = a0 = a1 = a2 = 0.0
+    for k in range(row_start[i], row_start[i + 1]):
+        f0 += pair_force[0, k]
+        f1 += pair_force[1, k]
+        f2 += pair_force[2, k]
+        a0 += pair_arm[0, k]
+        a1 += pair_arm[1, k]
+        a2 += pair_arm[2, k]
+    for r in range(tr_start[i], tr_start[i + 1]):
+        k = tr_pair[r]
+        f0 -= pair_force[0, k]
+        f1 -= pair_force[1, k]
+        f2 -= pair_force[2, k]
+        a0 += pair_arm[0, k]
+        a1 += pair_arm[1, k]
+        a2 += pair_arm[2, k]
+    a0, a1, a2 = a0 * radius[i], a1 * radius[i], a2 * radius[i]
+    for wall in range(walls.shape[0]):
+        dist, m0, m1, m2 = wall_gap(walls[wall], x[i, 0], x[i, 1], x[i, 2])
+        delta = radius[i] - dist
+        if delta <= 0.0:
+            wall_spring[i, wall, 0] = wall_spring[i, wall, 1] = wall_spring[i, wall, 2] = 0.0
+            continue
+        n0, n1, n2 = -m0, -m1, -m2                      # from the particle towards the wall
+        r = radius[i]
+        w0 = v[i, 0] + r * (omega[i, 1] * n2 - omega[i, 2] * n1)
+        w1 = v[i, 1] + r * (omega[i, 2] * n0 - omega[i, 0] * n2)
+        w2 = v[i, 2] + r * (omega[i, 0] * n1 - omega[i, 1] * n0)
+        g0, g1, g2, s0, s1, s2 = _contact(delta, r, mass[i], estar_w, gstar_w, ratio_w, alpha, mu_w, n0, n1, n2,
+                                          w0, w1, w2, wall_spring[i, wall, 0], wall_spring[i, wall, 1],
+                                          wall_spring[i, wall, 2], dt)
+        wall_spring[i, wall, 0], wall_spring[i, wall, 1], wall_spring[i, wall, 2] = s0, s1, s2
+        f0, f1, f2 = f0 + g0, f1 + g1, f2 + g2
+        a0 += r * (n1 * g2 - n2 * g1)
+        a1 += r * (n2 * g0 - n0 * g2)
+        a2 += r * (n0 * g1 - n1 * g0)
+    inv_m = 1.0 / mass[i]
+    inv_inertia = 10.0 * inv_m / (4.0 * radius[i] * radius[i])
+    omega[i, 0] += a0 * inv_inertia * dt
+    omega[i, 1] += a1 * inv_inertia * dt
+    omega[i, 2] += a2 * inv_inertia * dt
+    return f0 * inv_m, f1 * inv_m, f2 * inv_m
 
 
 # --- the neighbour list ----------------------------------------------------------------------
@@ -332,19 +327,27 @@ def _moved(x, x_ref, p, box, periodic, lim2):
     return 1 if d0 * d0 + d1 * d1 + d2 * d2 > lim2 else 0
 
 
-@numba.njit(**_JIT_PAR)
-def _move(x, v, uf, inv_tau, accel, mass, h, drag_sum, origin, spacing, shape, periodic, box, x_ref, limit):
-    """The end of a sub-step in one pass: the symplectic push of every sphere over ``h``
-    (:func:`dpm.kernels.push_one`, drag integrated exactly), its drag force (N) added to
-    ``drag_sum``, the periodic wrap (:func:`dpm.kernels.wrap_one`) and the Verlet list's check:
-    returns whether some sphere is now more than ``limit`` (m) from ``x_ref``."""
+@numba.njit(**_JIT_FORCES)
+def forces_and_move(x, v, omega, radius, mass, walls, wall_spring, coef, row_start, tr_start, tr_pair, pair_force,
+                    pair_arm, uf, inv_tau, accel_ext, h, drag_sum, origin, spacing, shape, periodic, box, x_ref, limit):
+    """The rest of a sub-step after :func:`pair_forces`, one pass over the spheres: each one's
+    contact acceleration (:func:`_contact_acceleration`) and angular velocity, the symplectic push over
+    ``h`` with ``accel_ext`` and the contacts (:func:`dpm.kernels.push_one`, drag integrated
+    exactly), its drag force (N) added to ``drag_sum``, the periodic wrap
+    (:func:`dpm.kernels.wrap_one`) and the Verlet list's check: returns whether some sphere is
+    now more than ``limit`` (m) from ``x_ref``. One pass, not a gather writing accelerations
+    and a push reading them back."""
+    estar_w, gstar_w, alpha, mu_w = coef[2], coef[3], coef[4], coef[6]
+    ratio_w = np.sqrt(6.0 * gstar_w / estar_w)
     moved = 0
     inv_h = 1.0 / h
     for p in prange(x.shape[0]):
+        contact = _contact_acceleration(p, x, v, omega, radius, mass, walls, wall_spring, estar_w, gstar_w, ratio_w,
+                                        alpha, mu_w, h, row_start, tr_start, tr_pair, pair_force, pair_arm)
         phi1, phi2, decay = kernels._exponential_factors(h * inv_tau[p])
         for c in range(3):
-            drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel[p, c], phi1, phi2,
-                                                         decay, h, inv_h, False)
+            drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + contact[c],
+                                                         phi1, phi2, decay, h, inv_h, False)
         kernels.wrap_one(x, p, origin, spacing, shape, periodic)
         moved += _moved(x, x_ref, p, box, periodic, limit * limit)
     return moved > 0
@@ -484,35 +487,26 @@ class HertzDEM(CollisionModel):
             return self._substep_loop(particles, grid, forcing, dt)
 
     def _substep_loop(self, particles, grid, forcing, dt):
-        """The sub-steps: contact forces, then one pass (:func:`_move`) that pushes, sums the
-        drag, wraps and tells whether the list is stale for the next sub-step."""
+        """The sub-steps: the pair forces (:func:`pair_forces`), then one pass over the spheres
+        (:func:`forces_and_move`) that sums them, adds the walls, pushes, sums the drag, wraps
+        and tells whether the list is stale for the next sub-step."""
         n_sub, h = self.substeps(dt)
         mass, radius = particles.rho * particles.particle_volume, particles.radius   # fixed within the step
-        accel = np.empty((particles.n, 3))
         drag_sum = np.zeros((particles.n, 3))
         origin, spacing, shape, periodic = grid.as_arrays()
         stale = self._stale(particles)
         for _ in range(n_sub):
             if stale:
                 self._rebuild(particles, grid)
-            self.contact_accelerations(particles, mass, forcing.accel, h, accel, radius)
-            stale = _move(particles.x, particles.v, forcing.uf, forcing.inv_tau, accel, mass, h, drag_sum, origin,
-                          spacing, shape, periodic, self._box, self._x_built, 0.5 * self._skin_length)
+            row_start, partner, tr_start, tr_pair, spring = self._list
+            pair_force, pair_arm = self._pair_buffers
+            pair_forces(particles.x, particles.v, particles.omega, radius, mass, self._box, self._periodic,
+                        self._pair_row, partner, self.coef, h, *spring, *pair_force, *pair_arm)
+            stale = forces_and_move(particles.x, particles.v, particles.omega, radius, mass, self.walls.packed,
+                                    self._wall_spring, self.coef, row_start, tr_start, tr_pair, pair_force, pair_arm,
+                                    forcing.uf, forcing.inv_tau, forcing.accel, h, drag_sum, origin, spacing, shape,
+                                    periodic, self._box, self._x_built, 0.5 * self._skin_length)
         return drag_sum / n_sub
-
-    def contact_accelerations(self, particles, mass, accel_ext, h, accel, radius=None):
-        """Total acceleration (m/s^2) of every sphere from contacts plus ``accel_ext``, into
-        ``accel``; angular velocities advanced by the contact torques over ``h`` (s). ``radius``:
-        ``particles.radius``, if at hand."""
-        radius = particles.radius if radius is None else radius
-        row_start, partner, tr_start, tr_pair, spring = self._list
-        pair_force, pair_arm = self._pair_buffers
-        box, periodic = self._box, self._periodic
-        pair_forces(particles.x, particles.v, particles.omega, radius, mass, box, periodic, self._pair_row, partner,
-                    self.coef, h, *spring, *pair_force, *pair_arm)
-        gather_and_walls(particles.x, particles.v, particles.omega, radius, mass, self.walls.packed,
-                         self._wall_spring, self.coef, h, row_start, tr_start, tr_pair, pair_force, pair_arm,
-                         accel_ext, accel)
 
     # --- checkpoints --------------------------------------------------------------------------
     _LIST = ("row_start", "partner", "tr_start", "tr_pair", "spring")
