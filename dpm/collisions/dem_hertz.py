@@ -170,7 +170,12 @@ def pair_forces(x, v, omega, radius, mass, box, periodic, pair_row, partner, coe
             delta = radius[i] + radius[j] - dist
             touching = delta > 0.0
             delta = max(delta, 0.0)         # out of contact: computed as at touching, then zeroed
-            inv_dist = 1.0 / dist
+            # 1 / dist, R* and m* from one division: the pass is bound by its divisions and roots
+            r_sum, m_sum = radius[i] + radius[j], mass[i] + mass[j]
+            inv = 1.0 / (dist * r_sum * m_sum)
+            inv_dist = inv * r_sum * m_sum
+            rstar = radius[i] * radius[j] * dist * m_sum * inv
+            mstar = mass[i] * mass[j] * dist * r_sum * inv
             n0, n1, n2 = d0 * inv_dist, d1 * inv_dist, d2 * inv_dist
             # contact-point velocity of i relative to j: v_i - v_j + (R_i w_i + R_j w_j) x n
             o0 = radius[i] * omega[i, 0] + radius[j] * omega[j, 0]
@@ -180,8 +185,8 @@ def pair_forces(x, v, omega, radius, mass, box, periodic, pair_row, partner, coe
             w1 = v[i, 1] - v[j, 1] + o2 * n0 - o0 * n2
             w2 = v[i, 2] - v[j, 2] + o0 * n1 - o1 * n0
             f0, f1, f2, s0, s1, s2 = _contact(
-                delta, radius[i] * radius[j] / (radius[i] + radius[j]), mass[i] * mass[j] / (mass[i] + mass[j]),
-                estar, gstar, ratio, alpha, mu, n0, n1, n2, w0, w1, w2, spring_0[k], spring_1[k], spring_2[k], dt)
+                delta, rstar, mstar, estar, gstar, ratio, alpha, mu, n0, n1, n2, w0, w1, w2, spring_0[k], spring_1[k],
+                spring_2[k], dt)
             if not touching:
                 f0 = f1 = f2 = s0 = s1 = s2 = 0.0
             spring_0[k], spring_1[k], spring_2[k] = s0, s1, s2
