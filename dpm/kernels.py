@@ -440,13 +440,23 @@ def push(x, v, uf, inv_tau, accel, mass, dt, exact_position, drag_force):
 
 
 @numba.njit(inline="always", **_JIT)
+def relaxed_velocity(v_old, forcing, decay, step):
+    """The velocity (m/s) :func:`push_one` ends a step with: v_inf + (v_old - v_inf) e^-r with
+    v_inf = forcing tau, as ``decay`` v_old + ``step`` forcing (``decay`` = e^-r and ``step`` =
+    dt phi1 of :func:`_exponential_factors`; ``forcing`` = uf / tau + accel, m/s^2). Anything
+    that predicts the push's velocity (the MPPIC packing limiter) calls this, so that it agrees
+    with the push to the bit."""
+    return decay * v_old + step * forcing
+
+
+@numba.njit(inline="always", **_JIT)
 def push_one(x, v, p, c, uf, inv_tau, accel, phi1, phi2, decay, dt, inv_dt, exact_position):
     """Component c of particle p in :func:`push` (``uf``, ``inv_tau``, ``accel`` its values, phi1,
     phi2, decay of :func:`_exponential_factors` of ``dt * inv_tau``, ``inv_dt`` = 1 / dt, so that
     no component divides), in place; returns the drag force per unit mass (m/s^2)."""
     forcing = uf * inv_tau + accel
     v_old = v[p, c]
-    v_new = decay * v_old + dt * phi1 * forcing      # v_inf + (v_old - v_inf) e^-r, v_inf = forcing tau
+    v_new = relaxed_velocity(v_old, forcing, decay, dt * phi1)
     if exact_position:
         x[p, c] += dt * (phi1 * v_old + dt * phi2 * forcing)
     else:

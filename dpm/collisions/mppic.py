@@ -182,11 +182,11 @@ def _limited_packing(force, inv_rho, v, uf, inv_tau, accel_ext, step, inv_step, 
     """One component of a_pack = force / rho_p (``inv_rho`` = 1 / rho_p), limited so that the
     velocity change it causes over the step, dv = a step (step = dt phi1(dt / tau), ``inv_step``
     its inverse), is minmod(dv, -(1 + e) v_0), v_0 the velocity the push would give without it
-    (module docstring, step 2; ``decay`` = e^(-dt / tau) as :func:`dpm.kernels.push_one` has it).
+    (module docstring, step 2; ``decay`` = e^(-dt / tau), :func:`dpm.kernels.relaxed_velocity`).
     Returns a_pack (m/s^2) and whether it was limited (0 or 1). Selects, not jumps: which case
     applies follows the random sign of v_0, so a jump is mispredicted about every other parcel."""
     a = force * inv_rho
-    v0 = decay * v + step * (uf * inv_tau + accel_ext)
+    v0 = kernels.relaxed_velocity(v, uf * inv_tau + accel_ext, decay, step)
     bound = -(1.0 + restitution) * v0     # the largest change allowed: stop, or bounce e v0
     dv = a * step
     stop = dv * bound <= 0.0              # along the motion: stopped
