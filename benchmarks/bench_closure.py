@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from closure.export import export, load_closure  # noqa: E402
 from closure.laws import LAWS  # noqa: E402
-from meshes.provenance import atomic_write_text, provenance  # noqa: E402
+from vesuspend.provenance import atomic_write_text, provenance  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 PARTICLES = 1_000_000

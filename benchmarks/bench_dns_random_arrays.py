@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from closure.laws import get_law
+from vesuspend import DATA
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-REFERENCE = REPO.parent / "shared" / "reference" / "seed_table1_newtonian.csv"
+REFERENCE = DATA / "seed_table1_newtonian.csv"
 
 #: The seed's Table 1 sphere counts (8a x 8a x 40a section).
 SEED_NS = {0.04: 24, 0.08: 49, 0.12: 73, 0.16: 98, 0.2: 122}
@@ -138,7 +139,7 @@ def report(work: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from meshes.provenance import provenance
+    from vesuspend.provenance import provenance
 
     by_series = collect(work)
     seed = seed_table1()

@@ -52,7 +52,7 @@ from dpm.collisions import ParticleForcing, make_collision_model  # noqa: E402
 from dpm.grid import Grid  # noqa: E402
 from dpm.particles import Particles  # noqa: E402
 from dpm.walls import Plane, Walls  # noqa: E402
-from meshes.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
+from vesuspend.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
 
 SEED = 6
 SORT_EVERY = 20

@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from meshes import build_mesh, spheres  # noqa: E402
-from meshes.provenance import atomic_write_text, project_version  # noqa: E402
+from vesuspend.provenance import atomic_write_text, project_version  # noqa: E402
 
 FIELDS = ["study", "ns", "seed", "h_sphere", "h_bulk", "wall_time_s", "n_tetrahedra", "n_nodes",
           "V_fluid_rel_error", "sphere_area_rel_error_max", "quality_min", "quality_mean", "surface_algorithm"]

@@ -24,7 +24,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from meshes.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
+from vesuspend.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
 
 WORK = HERE / "work" / "oldroyd_speed"
 HS = (0.14, 0.1, 0.07)

@@ -39,7 +39,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from meshes.provenance import atomic_write_json, provenance  # noqa: E402
+from vesuspend import DATA  # noqa: E402
+from vesuspend.provenance import atomic_write_json, provenance  # noqa: E402
 
 WORK = HERE / "work" / "oldroyd_arrays"
 WI_PATH = [0.01, 0.5, 1.0, 2.0, 4.0]
@@ -151,7 +152,7 @@ def table():
     """benchmarks/oldroyd_arrays.csv: one row per (run, Wi), with seed Table 2 and Eq. 15."""
     from closure.laws import seed_eq15, single_sphere_oldroyd_b
 
-    ref_file = HERE.parent.parent / "shared" / "reference" / "seed_table2_oldroydb.csv"
+    ref_file = DATA / "seed_table2_oldroydb.csv"
     with open(ref_file) as fh:
         seed = {(float(r["Wi"]), float(r["phi"])): float(r["F"])
                 for r in csv.DictReader(line for line in fh if not line.startswith("#"))}

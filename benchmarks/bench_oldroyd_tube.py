@@ -35,7 +35,7 @@ sys.path.insert(0, str(HERE.parent))
 from fem_dns.continuation import (ContinuationStopped, SteadyStateSettings, SteadyStateSolver,  # noqa: E402
                                   continuation)
 from fem_dns.viscoelastic_tube import SphereInTube  # noqa: E402
-from meshes.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
+from vesuspend.provenance import atomic_write_json, atomic_write_text, provenance  # noqa: E402
 
 WORK = HERE / "work" / "oldroyd_tube"
 BETAS = (0.59, 0.5)

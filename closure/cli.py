@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshes.provenance import atomic_write_json, provenance
+from vesuspend.provenance import atomic_write_json, provenance
 
 from .export import export, load_closure, DragClosure
 from .laws import LAWS

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from meshes.provenance import atomic_write_json, provenance
+from vesuspend import DATA
+from vesuspend.provenance import atomic_write_json, provenance
 
 from .cli import exit_status
 from .export import export
@@ -24,14 +25,12 @@ from .plot import plot_newtonian, plot_oldroyd_b
 from .study import fit_study, format_study, study_as_dict
 from .table import read_drag_table, seed_fit_table
 
-#: The seed's Tables 1 and 2, shipped with the package so that the demo runs from a bare clone.
-SEED_DATA = Path(__file__).resolve().parent / "data"
 RICHER = ["seed_eq15_cross", "seed_eq15_wi_exponent"]
 PHI_GRID = np.linspace(0.01, 0.2, 20)
 WI_GRID = np.linspace(0.0, 4.0, 17)
 
 
-def run(out: Path, reference: Path = SEED_DATA) -> dict:
+def run(out: Path, reference: Path = DATA) -> dict:
     """Run the demo into ``out``; returns {output name: path}."""
     start = time.perf_counter()
     table = seed_fit_table(reference)
@@ -70,9 +69,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m closure.demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("results/closure"), help="output folder")
-    parser.add_argument("--reference", type=Path, default=SEED_DATA,
+    parser.add_argument("--reference", type=Path, default=DATA,
                         help="folder with seed_table1_newtonian.csv and seed_table2_oldroydb.csv "
-                             "(default: the copies shipped in closure/data)")
+                             "(default: the copies shipped in vesuspend/data)")
     args = parser.parse_args(argv)
     return exit_status(run, args.out, args.reference)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshes.provenance import atomic_write_json, atomic_write_text, provenance
+from vesuspend.provenance import atomic_write_json, atomic_write_text, provenance
 
 from .laws import get_law
 from .validation import (PHI_RANDOM_CLOSE_PACKING, ClosureError, ClosureInputError, apply_validity, check_beta,

@@ -17,7 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from meshes.provenance import atomic_write_json, provenance
+from dpm._numba_cache import uncached
+from vesuspend.provenance import atomic_write_json, provenance
+
+#: the dpm modules holding Numba kernels that every scene runs; a collision model adds its own
+KERNEL_MODULES = ("kernels", "walls", "coupling")
+#: measured cold compile of a scene's kernels (README, "First run")
+COMPILE_TIME = {"none": "about 30 s", "mppic": "about 1 min", "dem_hertz": "about 1 min"}
 
 UNITS = ("Units: SI throughout (m, s, kg, Pa, Pa s); x along the flow or the axis, z up. "
          "Scene keys and their units: `dpm-settle keys`.")
@@ -77,13 +83,24 @@ def run_scene(args) -> int:
         state = load_checkpoint(checkpoint, runner.solver.problem)
     output = scene["output"]
     recorder = Recorder(runner)
+    model = scene["collisions"]["model"]
+    cold = uncached(Path(__file__).resolve().parent, KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",)))
+    if cold and not args.quiet:
+        print(f"compiling the dpm kernels for collisions.model = {model!r}, once: {COMPILE_TIME[model]} on this "
+              f"2-core machine; later runs load them from the cache", file=sys.stderr, flush=True)
     started = time.perf_counter()
+    timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
 
     def progress(step, n_steps, state, report):
+        if step == first_step + 1:
+            timed.update(step=step, time=time.perf_counter())
         if args.quiet or not (step % output["every"] == 0 or step == n_steps):
             return
-        elapsed = time.perf_counter() - started
-        eta = elapsed / max(step - first_step, 1) * (n_steps - step)
+        now = time.perf_counter()
+        elapsed = now - started
+        rate = ((now - timed["time"]) / (step - timed["step"]) if step > timed["step"]
+                else elapsed / max(step - first_step, 1))
+        eta = rate * (n_steps - step)
         print(f"step {step}/{n_steps}  t = {state.time:.4g} s  parcels {state.particles.n}  "
               f"fluid {report['method']} {report['iterations']} it, residual {report['residual']:.1e}  "
               f"wall {elapsed:.1f} s, ETA {eta:.0f} s", file=sys.stderr, flush=True)

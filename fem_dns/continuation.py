@@ -29,7 +29,7 @@ from mpi4py import MPI
 from fem_dns.errors import DnsError
 from fem_dns.linear_solvers import ViscoelasticLinearSettings
 from fem_dns.viscoelastic_newton import MonolithicNewton, NewtonSettings
-from meshes.provenance import atomic_write_json
+from vesuspend.provenance import atomic_write_json
 
 
 class ContinuationStopped(DnsError):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from fem_dns.errors import DnsError
-from meshes.provenance import atomic_write_json, atomic_write_text, json_default
+from vesuspend.provenance import atomic_write_json, atomic_write_text, json_default
 
 RUN_COLUMNS = ("case", "kind", "phi", "Wi", "beta", "ns", "seed", "U", "G", "K", "F", "K_traction",
                "force_balance_rel_diff", "n_dofs", "n_ranks", "solver", "iterations", "wall_s",

@@ -27,7 +27,7 @@ from fem_dns.linear_solvers import LinearSolverSettings, settings_dict
 from fem_dns.problem import load_problem
 from fem_dns.records import (aggregate, append_run_csv, case_entry, check_run_csv, record_path, run_row,
                              write_record, write_table)
-from meshes.provenance import provenance
+from vesuspend.provenance import provenance
 
 
 def _configuration(spec: dict):

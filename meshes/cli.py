@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from . import spheres
-from .provenance import atomic_write_json, provenance
+from vesuspend.provenance import atomic_write_json, provenance
 
 DEFAULT_H_SPHERE = 0.2
 DEFAULT_H_BULK = 0.8

@@ -28,7 +28,7 @@ import gmsh
 import numpy as np
 
 from . import tags
-from .provenance import atomic_write_json, provenance
+from vesuspend.provenance import atomic_write_json, provenance
 from .spheres import AXES, SphereConfiguration, minimum_image, pair_gaps, periodic_shifts, validate
 
 #: Growth of the element size away from a sphere surface (size per unit distance).

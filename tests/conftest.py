@@ -3,14 +3,10 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-SHARED = REPO.parent / "shared"
-REFERENCE = SHARED / "reference"
+from vesuspend import DATA
 
 
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
-    """../shared/reference: the seed's tables and other published data."""
-    if not REFERENCE.is_dir():
-        pytest.fail(f"reference data not found at {REFERENCE}")
-    return REFERENCE
+    """vesuspend/data: the seed's tables and other published data, each citing its source."""
+    return DATA

@@ -1,5 +1,4 @@
 """drag-closure CLI and the demo: exit codes, messages, outputs; closure never imports dolfinx."""
-import filecmp
 import json
 import subprocess
 import sys
@@ -72,15 +71,15 @@ def test_demo_writes_every_output(tmp_path, capsys):
 
 
 @pytest.mark.unit
-def test_shipped_seed_tables_equal_the_reference(reference_dir):
-    for name in ("seed_table1_newtonian.csv", "seed_table2_oldroydb.csv"):
-        assert filecmp.cmp(demo.SEED_DATA / name, reference_dir / name, shallow=False)
-
-
-@pytest.mark.unit
-def test_closure_never_imports_dolfinx():
-    code = ("import sys, closure.cli, closure.demo, closure.export, closure.plot; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dolfinx', 'ufl', 'dolfinx_mpc', 'gmsh')))")
+def test_closure_and_dpm_import_no_earlier_stage():
+    # data flows meshes -> fem_dns -> closure -> dpm: closure/ and dpm/ load every module of
+    # theirs without gmsh, dolfinx or the meshing and DNS packages (shared helpers: vesuspend/)
+    code = ("import sys, pkgutil, importlib, closure, dpm\n"
+            "for pkg in (closure, dpm):\n"
+            "    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):\n"
+            "        importlib.import_module(m.name)\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('dolfinx', 'ufl', 'dolfinx_mpc', 'gmsh', 'meshes', 'fem_dns')))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"
 

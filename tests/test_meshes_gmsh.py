@@ -11,6 +11,7 @@ import pytest
 
 from meshes import build_mesh, cli, spheres as S, tags
 from meshes.mesher import MeshingError
+from vesuspend import DATA
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -55,7 +56,7 @@ def test_simple_cubic_cell_geometry(sc_mesh):
 def _zick_homsy_fractions():
     import csv
 
-    with open(REPO.parent / "shared" / "reference" / "zick_homsy_simple_cubic.csv") as fh:
+    with open(DATA / "zick_homsy_simple_cubic.csv") as fh:
         return [float(row["c"]) for row in csv.DictReader(line for line in fh if not line.startswith("#"))]
 
 

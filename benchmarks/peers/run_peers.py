@@ -475,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     # Imported here: the run_* functions need nothing from the project.
     sys.path.insert(0, str(REPO))
-    from meshes.provenance import atomic_write_json, atomic_write_text, provenance
+    from vesuspend.provenance import atomic_write_json, atomic_write_text, provenance
 
     start = time.perf_counter()
     machine_before = _machine()

@@ -1,7 +1,8 @@
-"""Provenance shared by every stage: what produced a result, with what, and how long it took.
+"""Provenance shared by every stage: what produced a result, with what, and how long it took;
+and the atomic writes that keep a killed run from leaving a half-written result.
 
-The pipeline is meshes -> fem_dns -> closure -> dpm; this module sits at its head so that each
-later stage can import it without pulling in gmsh or dolfinx.
+Standard library only, so that every stage (meshes -> fem_dns -> closure -> dpm) may import it
+without pulling in gmsh, dolfinx or another stage.
 """
 from __future__ import annotations
 
