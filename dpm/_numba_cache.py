@@ -43,3 +43,17 @@ def drop_stale_kernels(package: Path) -> bool:
     except OSError:
         return False
     return True
+
+
+def uncached(package: Path, modules) -> list[str]:
+    """The ``modules`` (paths under ``package`` without ``.py``, e.g. ``"collisions/mppic"``) that
+    have no kernel in Numba's cache yet, i.e. whose kernels the next run compiles. Always empty
+    with ``NUMBA_CACHE_DIR`` set (the cache is elsewhere and not looked at)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return []
+    missing = []
+    for module in modules:
+        path = package / f"{module}.py"
+        if not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi")):
+            missing.append(module)
+    return missing

@@ -48,6 +48,7 @@ PARALLEL_MIN_PARTICLES = 20000
 _JIT = dict(cache=True, error_model="numpy")
 _JIT_PAR = dict(cache=True, error_model="numpy", parallel=True)
 _JIT_GRID = dict(cache=True, error_model="numpy", parallel=True, fastmath=True)
+_JIT_FAST = dict(cache=True, error_model="numpy", fastmath=True)
 _U = numba.uint64    # node indices (:func:`_nodes`)
 
 
@@ -174,7 +175,11 @@ def _nodes(s, n, cell_centred, periodic):
     return _U(i0), _U(i0 + 1), f
 
 
-@numba.njit(inline="always", **_JIT)
+# A call, not inlined by Numba (LLVM still may): the IR inliner deep-copies an inlined body's
+# statements one by one with its whole scope, so every level of nesting multiplied the compile
+# time (scatter, update_parcels and gather inline this three times a parcel). Scalar arguments
+# make the call cheap: the cold demo's kernels compile in ~1 min, not ~10 (NOTES.md, dpm).
+@numba.njit(**_JIT)
 def _axis_nodes(xa, o, inv_h, n, periodic):
     """The cell-centred and the face stencil along one axis, ``(i0, i1, f)`` each, from one
     :func:`_coordinate` (``inv_h`` = 1 / cell size)."""
@@ -334,7 +339,9 @@ def _scatter_one(cells, cell_q, u, v, w, mac_q, x, p, origin, inv_h, shape, peri
         _scatter(w, m, 1.0, cx0, cx1, cy0, cy1, uz0, uz1, _corner_weights(cfx, cfy, ufz, mac_q[p, m, 2]))
 
 
-@numba.njit(inline="always", **_JIT)
+# Not inlined into scatter's parallel loop (see _axis_nodes; scatter alone took 5-6 min to compile):
+# a call per slab costs nothing. fastmath as in scatter, which it was compiled with when inlined.
+@numba.njit(**_JIT_FAST)
 def _scatter_slab(cells, cell_q, u, v, w, mac_q, x, order, start, s, origin, inv_h, shape, periodic):
     """:func:`_scatter_one` of every parcel of slab s, in the order of ``order`` (empty: identity)."""
     identity = order.shape[0] == 0

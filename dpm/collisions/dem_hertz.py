@@ -124,6 +124,13 @@ def _contact(delta, rstar, mstar, estar, gstar, tangential_ratio, alpha, mu, n0,
     return f0 - fn * n0, f1 - fn * n1, f2 - fn * n2, s0, s1, s2
 
 
+#: :func:`_contact` as a call, for the wall contacts of :func:`_contact_acceleration`: inlined
+#: there as well (two levels deep in forces_and_move's loop), it doubled that kernel's compile
+#: (56 -> 25 s, see dpm.kernels._axis_nodes); a wall contact is rare enough for a call, and the
+#: DEM sub-step of the bench's packed bed is unchanged (34.6-35.8 against 35.6-35.8 ms, loaded).
+_contact_call = numba.njit(**_JIT)(_contact.py_func)
+
+
 @numba.njit(**_JIT)
 def _min_image(d, box, periodic, a):
     """Nearest periodic image of a separation |d| < 1.5 box (positions are kept in the box)."""
@@ -230,9 +237,9 @@ def _contact_acceleration(i, x, v, omega, radius, mass, walls, wall_spring, esta
         w0 = v[i, 0] + r * (omega[i, 1] * n2 - omega[i, 2] * n1)
         w1 = v[i, 1] + r * (omega[i, 2] * n0 - omega[i, 0] * n2)
         w2 = v[i, 2] + r * (omega[i, 0] * n1 - omega[i, 1] * n0)
-        g0, g1, g2, s0, s1, s2 = _contact(delta, r, mass[i], estar_w, gstar_w, ratio_w, alpha, mu_w, n0, n1, n2,
-                                          w0, w1, w2, wall_spring[i, wall, 0], wall_spring[i, wall, 1],
-                                          wall_spring[i, wall, 2], dt)
+        g0, g1, g2, s0, s1, s2 = _contact_call(delta, r, mass[i], estar_w, gstar_w, ratio_w, alpha, mu_w, n0, n1,
+                                               n2, w0, w1, w2, wall_spring[i, wall, 0], wall_spring[i, wall, 1],
+                                               wall_spring[i, wall, 2], dt)
         wall_spring[i, wall, 0], wall_spring[i, wall, 1], wall_spring[i, wall, 2] = s0, s1, s2
         f0, f1, f2 = f0 + g0, f1 + g1, f2 + g2
         a0 += r * (n1 * g2 - n2 * g1)
