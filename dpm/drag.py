@@ -106,6 +106,11 @@ def _closure_model(file, law, policy=None, base_dir=None):
     from closure.export import load_closure
     from closure.validation import ClosureError
 
+    if not file:
+        raise DragInputError("drag.file is missing: drag.model = 'closure' (the default) needs the closure JSON "
+                             "written by `drag-closure export` (or `dpm-settle run --closure FILE`)")
+    if not law:
+        raise DragInputError("drag.law is missing: name the law the closure file must hold (e.g. 'seed_eq15')")
     path = Path(file)
     if base_dir is not None and not path.is_absolute():
         path = Path(base_dir) / path

@@ -323,6 +323,7 @@ def build(scene: Scene) -> Run:
         axis = tuple(np.eye(3)[an["axis"]])
         walls = walls + Walls([Cylinder(tuple(an["centre"]), axis, an["inner_radius"], inside=False),
                                Cylinder(tuple(an["centre"]), axis, an["outer_radius"], inside=True)])
+    check_memory(scene, grid)
     particles = initial_particles(scene, grid)
     gradient = np.asarray(ph["mean_pressure_gradient"], float)
     if ph["balance_weight"]:
@@ -358,6 +359,53 @@ def build(scene: Scene) -> Run:
                                                   preconditioner_reuse=sv["preconditioner_reuse"]),
                             sort_every=sv["sort_every"])
     return Run(scene, solver, solver.initial_state(particles), t["dt"], t["end"])
+
+
+#: Resident bytes per parcel and per grid cell, rounded up from peak RSS of shipped scenes
+#: (NOTES.md, dpm): the parcel arrays, the per-step gathers and deposits, and for DEM the
+#: neighbour list and springs; per cell the fluid fields, the saddle-point matrix and its
+#: preconditioner.
+BYTES_PER_PARCEL = {"dem_hertz": 2000, "mppic": 1000, "none": 600}
+BYTES_PER_CELL = 6000
+
+
+def memory_estimate(scene: Scene, grid) -> dict:
+    """Peak memory a scene needs, bytes: the initial parcels plus all that the injection could add
+    by ``time.end`` (none leaving), on ``grid``. Returns {"parcels", "cells", "bytes"}."""
+    parcels = scene["particles"]["count"] if scene.has("particles") else 0
+    injection = scene.values.get("injection")
+    if injection is not None and scene.has("particles"):
+        pa = scene["particles"]
+        flow = scene["boundaries"][injection["face"]]["flow_rate"]
+        parcel_volume = np.pi / 6 * pa["diameter"] ** 3 * injection["parcel_weight"]
+        if parcel_volume > 0:
+            parcels += int(np.ceil(injection["volume_fraction"] * abs(flow) * scene["time"]["end"] / parcel_volume))
+    per_parcel = BYTES_PER_PARCEL.get(scene["collisions"]["model"], max(BYTES_PER_PARCEL.values()))
+    cells = int(np.prod(grid.shape))
+    return {"parcels": parcels, "cells": cells, "bytes": parcels * per_parcel + cells * BYTES_PER_CELL}
+
+
+def available_memory() -> int:
+    """Memory this process may still use, bytes (MemAvailable of /proc/meminfo; physical memory
+    where that cannot be read)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import os
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def check_memory(scene: Scene, grid) -> None:
+    """Refuse a scene whose :func:`memory_estimate` exceeds :func:`available_memory`."""
+    need, have = memory_estimate(scene, grid), available_memory()
+    if need["bytes"] > have:
+        raise SceneError(f"the scene needs about {need['bytes'] / 2**30:.1f} GiB ({need['parcels']:.3g} parcels "
+                         f"with particles.count and the injection to time.end, {need['cells']:.3g} cells of "
+                         f"domain.cells) but {have / 2**30:.1f} GiB are available: lower particles.count, raise "
+                         f"particles.parcel_weight or coarsen domain.cells")
 
 
 def box_walls(grid, boundaries):

@@ -145,6 +145,10 @@ BAD_SCENES = {
     "missing value": ({"dt = 2.0e-3\n": ""}, "time.dt"),
     "unknown section": ({"[time]": "[times]"}, "times"),
     "bad model": ({'model = "richardson_zaki"': 'model = "ergun"'}, "drag.model"),
+    # no [drag] section: the default model is the closure, whose file must be named
+    "no closure file": ({'[drag]\nmodel = "richardson_zaki"\n': ""}, "drag.file is missing"),
+    # 1e9 parcels of the box need ~1 TB: refused with the estimate, before any array is made
+    "more memory than the machine": ({"count = 1528": "count = 1000000000"}, "particles.count"),
     "particles inside a wall": ({"[time]": '[[walls]]\ntype = "plane"\npoint = [0.0, 0.0, 2.0e-3]\n'
                                            'normal = [0.0, 0.0, 1.0]\n\n[time]',
                                  'placement = "random"': 'placement = "random"\nregion_lower = [0.0, 0.0, 0.0]'},
@@ -214,3 +218,18 @@ def test_bed_heights_from_a_known_porosity_field():
     np.testing.assert_allclose(h, top[10:40:10], atol=grid.spacing[2])   # within one cell of the true top
     assert crossing_height(zc, np.full(zc.size, 0.99), 0.5) == pytest.approx(0.0)   # no bed
     assert np.isnan(crossing_height(zc, np.full(zc.size, 0.3), 0.5))               # all bed
+
+
+@pytest.mark.unit
+def test_memory_estimate_counts_the_injection_to_the_end():
+    from dpm.grid import Grid
+    from dpm.scene import BYTES_PER_CELL, BYTES_PER_PARCEL, memory_estimate
+
+    scene = load_scene(SCENES / "channel_el0.toml")
+    d = scene["domain"]
+    need = memory_estimate(scene, Grid.from_box(d["lower"], d["upper"], d["cells"], d["periodic"]))
+    # phi_i Q t_end over the volume of a parcel of 10 spheres of 73 um: 2.72e5 parcels over 400 s
+    injected = 0.05 * 100e-6 / 3600 * 400.0 / (10 * np.pi / 6 * 73e-6 ** 3)
+    assert need["parcels"] == pytest.approx(injected, abs=1)
+    assert need["cells"] == 2000 * 4 * 10
+    assert need["bytes"] == need["parcels"] * BYTES_PER_PARCEL["mppic"] + need["cells"] * BYTES_PER_CELL
