@@ -26,6 +26,8 @@ def _parser():
         p = sub.add_parser(command, help=text)
         p.add_argument("cases", nargs="+", help="TOML case files (see fem_dns/cases/)")
         p.add_argument("--quiet", action="store_true", help="no progress messages")
+        p.add_argument("--verbose", action="store_true",
+                       help="also show the log of the form compiler (FFCx/cffi build lines)")
         p.add_argument("--fresh", action="store_true",
                        help="recompute cases whose record from an earlier identical run exists")
     sub.add_parser("mesh", help="build a mesh (arguments of sphere-mesh)", add_help=False)
@@ -38,6 +40,11 @@ def main(argv=None) -> int:
         from meshes.cli import main as mesh_main
         return mesh_main(argv[1:])
     args = _parser().parse_args(argv)
+    if args.verbose:
+        import logging
+
+        from fem_dns import console
+        console.setLevel(logging.INFO)
     try:
         from fem_dns.case import load_case
         cases = [load_case(path) for path in args.cases]
