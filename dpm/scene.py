@@ -361,12 +361,12 @@ def build(scene: Scene) -> Run:
     return Run(scene, solver, solver.initial_state(particles), t["dt"], t["end"])
 
 
-#: Resident bytes per parcel and per grid cell, rounded up from peak RSS of shipped scenes
-#: (NOTES.md, dpm): the parcel arrays, the per-step gathers and deposits, and for DEM the
-#: neighbour list and springs; per cell the fluid fields, the saddle-point matrix and its
-#: preconditioner.
+#: Resident bytes per parcel and per grid cell, upper bounds from the peak RSS of scenes run
+#: here (NOTES.md, dpm): MPPIC 440 B a parcel (1.5M parcels), DEM 620 B a sphere in a dilute
+#: annulus (more in a packed bed, whose neighbour list holds ~3 pairs a sphere); the fluid 5.4 kB
+#: a cell on the channel's 80k cells and 17 kB on 640k (the preconditioner's fill grows).
 BYTES_PER_PARCEL = {"dem_hertz": 2000, "mppic": 1000, "none": 600}
-BYTES_PER_CELL = 6000
+BYTES_PER_CELL = 20000
 
 
 def memory_estimate(scene: Scene, grid) -> dict:
