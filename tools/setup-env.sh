@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(python3-dolfinx python3-dolfinx-mpc python3-gmsh python3-numba python3-meshio
-  python3-scipy python3-matplotlib python3-pytest python3-venv python3-pip python3-tomli
+  python3-scipy python3-matplotlib python3-pytest python3-pytest-xdist python3-venv python3-pip python3-tomli
   openmpi-bin libopenmpi-dev)
 
 missing=()
@@ -25,7 +25,7 @@ if [ ! -x .venv/bin/python ]; then
   /usr/bin/python3 -m venv --system-site-packages .venv
 fi
 echo "setup: installing the project (editable) into .venv"
-.venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[viz]"
+.venv/bin/python -m pip install -qq --disable-pip-version-check -c constraints.txt -e ".[viz]"
 .venv/bin/python - <<'PY'
 import numpy, scipy, numba, gmsh, dolfinx, dolfinx_mpc, petsc4py, mpi4py
 assert numpy.__file__.startswith("/usr/lib/python3/dist-packages"), "pip replaced Debian's numpy"
