@@ -1,5 +1,10 @@
 """Verification of the two-way coupling (dpm.coupling, dpm.drag, dpm.simulation): settling
-velocities against exact values, exact conservation, determinism."""
+velocities against exact values, exact conservation, determinism.
+
+Random configurations (seeded) appear in the hindered-settling check on a random placement, whose
+bound comes from a measured spread over seeds (benchmarks/bench_settling_fluctuations.py), and in
+the conservation and determinism checks, which are identities for any placement (checked with
+shifted seeds by benchmarks/bench_seed_audit.py)."""
 import json
 
 import numpy as np
@@ -72,27 +77,83 @@ def test_single_sphere_in_oldroyd_b_settles_at_stokes_over_f0(oldroyd_b_closure,
     assert abs(expected / U_STOKES - 1) > elastic_effect  # F0 = 0.997 near Wi = 1, 1.08 near Wi = 3.5
 
 
-def homogeneous_suspension(phi, n_cells=3, L=4e-3, seed=1):
-    """A triply periodic box of randomly placed spheres at volume fraction phi whose mean pressure
-    gradient carries the suspension's excess weight (no net force on the box)."""
+def homogeneous_suspension(phi, n_cells=3, L=4e-3, seed=1, placement="random"):
+    """A triply periodic box of spheres at volume fraction near phi whose mean pressure gradient
+    carries the suspension's excess weight (no net force on the box).
+
+    ``placement="random"`` draws the centres uniformly with ``seed``; ``"lattice"`` puts m^3 spheres
+    on a simple cubic lattice with m a multiple of ``n_cells`` nearest the count for phi, so every
+    cell holds the same spheres at the same offsets and the porosity is uniform (``seed`` unused).
+    Returns the solver, its initial state and the box's actual volume fraction."""
     n = int(round(phi * L ** 3 / (np.pi / 6 * D ** 3)))
+    if placement == "lattice":
+        m = n_cells * max(1, int(round(n ** (1 / 3) / n_cells)))
+        x = (np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * (L / m)
+    elif placement == "random":
+        x = np.random.default_rng(seed).random((n, 3)) * L
+    else:
+        raise ValueError(f"placement must be random or lattice, got {placement!r}")
+    n = len(x)
     gradient = n * np.pi / 6 * D ** 3 * (RHO_P - RHO_F) * (-G) / L ** 3
     grid = Grid.from_box((0, 0, 0), (L, L, L), (n_cells,) * 3, (True, True, True))
     solver = settling_solver(grid, make_drag_model("richardson_zaki"), mean_gradient=(0, 0, gradient))
-    particles = Particles(np.random.default_rng(seed).random((n, 3)) * L, D, RHO_P)
+    particles = Particles(x, D, RHO_P)
     return solver, solver.initial_state(particles), n * np.pi / 6 * D ** 3 / L ** 3
+
+
+def settling_error(solver, state, phi_box):
+    """Mean settling velocity relative to the zero-volume-flux frame, as the relative error against
+    Richardson-Zaki's U_Stokes (1 - phi)^4.65 at the box's phi."""
+    V = np.prod(solver.problem.fluid.grid.upper)
+    fluid_flux = state.fluid.momentum(solver.problem.fluid)[2] / RHO_F / V    # mean eps u_z
+    slip = state.particles.v[:, 2].mean() - fluid_flux / (1 - phi_box)
+    settling = -(1 - phi_box) * slip
+    return settling / U_STOKES / (1 - phi_box) ** 4.65 - 1
+
+
+def hindered_settling_error(phi, duration=0.04, dt=2e-3, **suspension):
+    """:func:`settling_error` after ``duration`` s (36 particle response times at 0.04 s) of
+    :func:`homogeneous_suspension` (phi, **suspension)."""
+    solver, state, phi_box = homogeneous_suspension(phi, **suspension)
+    Simulation(solver, state, dt).run(duration)
+    return settling_error(solver, state, phi_box)
 
 
 @pytest.mark.verification
 @pytest.mark.parametrize("phi", [0.05, 0.1, 0.2])
 def test_hindered_settling_follows_richardson_zaki(phi):
-    solver, state, phi_box = homogeneous_suspension(phi)
-    Simulation(solver, state, 2e-3).run(0.04)
-    V = np.prod(solver.problem.fluid.grid.upper)
-    fluid_flux = state.fluid.momentum(solver.problem.fluid)[2] / RHO_F / V    # mean eps u_z
-    slip = state.particles.v[:, 2].mean() - fluid_flux / (1 - phi_box)
-    settling = -(1 - phi_box) * slip   # relative to the zero-volume-flux frame
-    assert settling / U_STOKES == pytest.approx((1 - phi_box) ** 4.65, rel=0.10)
+    """On a lattice placement (uniform porosity) the coupled suspension settles at the mean-field
+    law U_Stokes (1 - phi)^4.65 in the zero-volume-flux frame: the porosity, the drag, the mean
+    pressure gradient carrying the excess weight and the fluid's back-flow must all be right for
+    that to hold. Measured error on 2^3 to 8^3 cells, phi 0.05-0.3, t = 0.02-0.08 s: at most 3e-16
+    (benchmarks/settling_fluctuations.md); 1e-12 leaves round-off room and nothing else.
+    (A random placement is the next test: its porosity fluctuations drive a convection of their
+    own, +3% to +16% at phi 0.2 depending on the seed, which is not the mean-field law.)"""
+    assert abs(hindered_settling_error(phi, placement="lattice")) < 1e-12
+
+
+#: Random placement on the 3^3 grid at phi 0.2, t = 0.04 s: mean and standard deviation over seeds
+#: of the error against Richardson-Zaki (benchmarks/settling_fluctuations.md, seeds 1-20).
+RANDOM_PLACEMENT_BIAS = (0.0853, 0.0330)
+
+
+@pytest.mark.verification
+@pytest.mark.parametrize("first_seed", [1, 101])
+def test_random_placement_settles_faster_than_richardson_zaki_by_the_measured_bias(first_seed):
+    """A random placement's porosity fluctuations on a coarse grid drive a convection that raises
+    the mean settling velocity above the mean-field law: on this 3^3 grid at phi 0.2, seeds 1-20
+    give +2.7% to +15.5% (mean +8.5%, std dev 3.3%; more cells or larger phi give more, up to +61%
+    on 8^3 cells, benchmarks/settling_fluctuations.md). A single seed is +-10% of the law only by
+    chance (4 of those 20 are not), so the check is on the mean of five seeds: above the law, and
+    within four standard deviations of a five-seed mean (4 x 3.3% / sqrt 5 = 5.9%) of the measured
+    bias. All 15504 five-seed subsets of seeds 1-20 lie within it (+4.8% to +13.0%); the second
+    case runs seeds the bound was not measured on."""
+    seeds = range(first_seed, first_seed + 5)
+    errors = [hindered_settling_error(0.2, seed=s) for s in seeds]
+    print(f"seeds {list(seeds)}: errors against Richardson-Zaki " + " ".join(f"{e:+.4f}" for e in errors))
+    mean, sigma = RANDOM_PLACEMENT_BIAS
+    assert np.mean(errors) > 0
+    assert abs(np.mean(errors) - mean) < 4 * sigma / np.sqrt(len(errors)), (list(seeds), errors)
 
 
 @pytest.mark.unit
