@@ -98,14 +98,17 @@ def test_sliding_sphere_obeys_coulomb_then_rolls():
     assert p.omega[0, 1] * R == pytest.approx(speeds[-1], rel=0.02)     # rolling without slip
 
 
-@pytest.mark.verification
-def test_poured_bed_packing_fraction():
-    """About 1000 frictional spheres rained into a laterally periodic box settle to a random
-    packing between random loose (0.55) and random close (0.64) packing."""
+def poured_bed(seed=11):
+    """About 1000 frictional spheres (an 8 x 8 x 16 lattice of spacing 1.5 d, each jittered by up to
+    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s.
+
+    Returns (kinetic energy / (n m g d), packing fraction of the bed's interior): the interior
+    lies 1.5 d above the floor (its ordering) and 1 d below the third-highest layer's worth of
+    spheres (the rough surface)."""
     d, n_side, layers = 2 * R, 8, 16
     width = n_side * 1.5 * d
     grid = Grid((0, 0, 0), (width, width, 40 * d), (1, 1, 1), periodic=(True, True, False))
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(seed)
     lattice = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side), np.arange(layers), indexing="ij"),
                        -1).reshape(-1, 3)
     x = (lattice + 0.5) * 1.5 * d + rng.uniform(-0.2, 0.2, lattice.shape) * d
@@ -117,11 +120,22 @@ def test_poured_bed_packing_fraction():
     model.prepare(p, grid, 1e-3)
     for _ in range(300):
         model.advance(p, grid, gravity, 1e-3)
-    assert p.kinetic_energy() < 1e-3 * p.n * MASS * 9.81 * d          # at rest
     top = np.sort(p.x[:, 2])[-3 * n_side ** 2]   # below the rough surface layer
     lo, hi = 1.5 * d, top - 1.0 * d              # away from the floor's ordering and the surface
     inside = (p.x[:, 2] > lo) & (p.x[:, 2] < hi)
     packing = inside.sum() * np.pi / 6 * d ** 3 / (width ** 2 * (hi - lo))
+    return p.kinetic_energy() / (p.n * MASS * 9.81 * d), packing
+
+
+@pytest.mark.verification
+def test_poured_bed_packing_fraction():
+    """The poured bed comes to rest in a random packing between random loose (0.55) and random
+    close (0.64) packing. Over jitter seeds 1-20 (benchmarks/seed_spread_dpm.md) the packing is
+    0.5605-0.5889 (mean 0.5706, std dev 0.0064; the test's seed 11: 0.5651) and the kinetic energy
+    below 2.1e-6 n m g d: the bounds are the published packing limits, not fitted to these runs,
+    and the loose one lies 3.2 std devs below the mean."""
+    energy, packing = poured_bed()
+    assert energy < 1e-3          # at rest
     assert 0.55 <= packing <= 0.64, packing
 
 

@@ -27,28 +27,34 @@ def _suspension(theta0, grid, seed, weight=1.0):
     return p, still_fluid
 
 
-def _channel_column(phi, nz, dt):
+def _channel_column(phi, nz, dt, seed=2, model_seed=1):
     """A 5 mm x 1 mm section of the seed's channel (periodic along x, walls elsewhere) holding
-    parcels of 10 spheres at solid fraction phi, nz cells over the height, prepared for dt."""
+    parcels of 10 spheres at solid fraction phi (placed at random with ``seed``), nz cells over the
+    height, prepared for dt (isotropy model seeded with ``model_seed``)."""
     grid = Grid.from_box((0, 0, 0), (5e-3, CHANNEL_W, CHANNEL_H), (5, 4, nz), (True, False, False))
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(seed)
     n = int(phi * CHANNEL_H * 5e-3 * CHANNEL_W / (np.pi / 6 * D ** 3 * 10))
     p = Particles(np.c_[rng.random(n) * 5e-3, D / 2 + rng.random(n) * (CHANNEL_W - D),
                         D / 2 + rng.random(n) * (CHANNEL_H - D)], d=D, rho=RHO_P, weight=10.0)
-    model = make_collision_model("mppic", Walls.box(grid), seed=1)
+    model = make_collision_model("mppic", Walls.box(grid), seed=model_seed)
     model.prepare(p, grid, dt)
     forcing = ParticleForcing(np.zeros((n, 3)), np.full(n, 1.0 / TAU),
                               np.tile([0.0, 0.0, -G * (1 - RHO_F / RHO_P)], (n, 1)))
     return grid, p, model, forcing
 
 
-@pytest.mark.verification
-def test_packing_stress_stops_a_settling_bed_near_close_packing():
+def settle_bed(seed=0, model_seed=1):
+    """A 1.25 mm column at theta0 = 0.2 (parcels placed at random with ``seed``) settling for 32 s
+    under packing stress 1 Pa theta^3 / (0.6 - theta) (isotropy model seeded with ``model_seed``).
+
+    Returns a dict: the largest cell theta ever, the bottom layer's mean theta (history), the mean
+    |v_z| at the end, whether parcels and solid volume were conserved, and the bottom theta at which
+    the stress at the first cell centre carries the weight of the bed above it."""
     grid = Grid((0, 0, 0), (2.5e-4, 2.5e-4, 1.25e-4), (8, 8, 12), periodic=(True, True, False))
-    theta0 = 0.2
-    p, still = _suspension(theta0, grid, seed=0)
+    theta0, theta_cp = 0.2, 0.6
+    p, still = _suspension(theta0, grid, seed=seed)
     model = make_collision_model("mppic", Walls.box(grid), packing_pressure=1.0, packing_exponent=3.0,
-                                 close_packing=0.6, seed=1)
+                                 close_packing=theta_cp, seed=model_seed)
     dt = 0.02
     model.prepare(p, grid, dt)
     n0, volume0 = p.n, p.parcel_volume.sum()
@@ -58,20 +64,32 @@ def test_packing_stress_stops_a_settling_bed_near_close_packing():
         model.advance(p, grid, still, dt)
         peak = max(peak, model.theta.max())
         bottom.append(model.theta[:, :, 0].mean())
-    theta_cp = 0.6
-    assert peak < theta_cp                      # never beyond close packing
-    assert bottom[-1] > 0.9 * theta_cp          # ... but near it
-    assert max(bottom) < bottom[-1] * 1.005     # approached from below: no overshoot
-    assert np.abs(p.v[:, 2]).mean() < 0.02 * U_STOKES          # the bed is at rest
-    assert p.n == n0 and model.theta.sum() * grid.cell_volume == pytest.approx(volume0, rel=1e-12)
-    # the packing stress at the first cell centre carries the weight of the bed above it
     dz = grid.spacing[2]
     weight = (RHO_P - RHO_F) * G * theta0 * grid.upper[2]      # Pa, all of the solids per unit area
 
     def stress_balance(theta):
         return 1.0 * theta ** 3 / (theta_cp - theta) - (weight - (RHO_P - RHO_F) * G * theta * dz / 2)
-    expected = brentq(stress_balance, 0.3, theta_cp - 1e-9)
-    assert bottom[-1] == pytest.approx(expected, rel=0.01)
+    return {"peak": peak, "bottom": np.array(bottom), "mean_abs_vz": np.abs(p.v[:, 2]).mean(),
+            "conserved": p.n == n0 and model.theta.sum() * grid.cell_volume == pytest.approx(volume0, rel=1e-12),
+            "expected": brentq(stress_balance, 0.3, theta_cp - 1e-9)}
+
+
+@pytest.mark.verification
+def test_packing_stress_stops_a_settling_bed_near_close_packing():
+    """The bed stops below close packing, approached from below, at the bottom theta where the
+    packing stress carries its weight. Over placement/isotropy seeds 1-20 and the test's 0/1
+    (benchmarks/seed_spread_dpm.md): peak theta 0.5592-0.5674, bottom theta 0.5511-0.5515 (never
+    above its final value), within 4e-4 of the stress balance, mean |v_z| below 0.004 U_Stokes:
+    the bounds hold with a wide margin for any placement."""
+    bed = settle_bed()
+    theta_cp, bottom = 0.6, bed["bottom"]
+    assert bed["peak"] < theta_cp                # never beyond close packing
+    assert bottom[-1] > 0.9 * theta_cp          # ... but near it
+    assert max(bottom) < bottom[-1] * 1.005     # approached from below: no overshoot
+    assert bed["mean_abs_vz"] < 0.02 * U_STOKES          # the bed is at rest
+    assert bed["conserved"]
+    # the packing stress at the first cell centre carries the weight of the bed above it
+    assert bottom[-1] == pytest.approx(bed["expected"], rel=0.01)
 
 
 @pytest.mark.unit
@@ -106,6 +124,32 @@ def test_bad_mppic_parameters_are_named():
         make_collision_model("mppic", seed=-1)
 
 
+def sheared_bed(dt, seed=2, model_seed=1):
+    """The solids of phi = 0.05 over the channel's height, placed at random (``seed``) in its lowest
+    0.4 mm, sheared along x for 60 s by a duct-like flow of peak 8 mm/s (as Q = 100 cm3/h).
+
+    Returns (largest mean v_z over the run, the rise of the highest parcel above the highest start,
+    the rise of the mean height), m/s and m."""
+    H, W = 5e-3, 1e-3
+    grid = Grid.from_box((0, 0, 0), (5e-3, W, H), (5, 4, 10), (True, False, False))
+    rng = np.random.default_rng(seed)
+    n = int(0.05 * H * 5e-3 * W / (np.pi / 6 * D ** 3 * 10))       # the solids of phi = 0.05, as a bed
+    x = np.c_[rng.random(n) * 5e-3, D / 2 + rng.random(n) * (W - D), D / 2 + rng.random(n) * 0.4e-3]
+    p = Particles(x, d=D, rho=RHO_P, weight=10.0)
+    model = make_collision_model("mppic", Walls.box(grid), seed=model_seed)
+    model.prepare(p, grid, dt)
+    z0 = p.x[:, 2].copy()
+    mean_vz = []
+    for _ in range(int(round(60.0 / dt))):
+        y, z = p.x[:, 1] / W, p.x[:, 2] / H
+        uf = np.zeros((n, 3))
+        uf[:, 0] = 16 * 8e-3 * y * (1 - y) * z * (1 - z)
+        forcing = ParticleForcing(uf, np.full(n, 1.0 / TAU), np.tile([0.0, 0.0, -G * (1 - RHO_F / RHO_P)], (n, 1)))
+        model.advance(p, grid, forcing, dt)
+        mean_vz.append(p.v[:, 2].mean())
+    return max(mean_vz), p.x[:, 2].max() - z0.max(), p.x[:, 2].mean() - z0.mean()
+
+
 @pytest.mark.verification
 @pytest.mark.parametrize("dt", [0.1, 0.25])
 def test_settled_bed_in_a_sheared_channel_stays_settled(dt):
@@ -113,26 +157,29 @@ def test_settled_bed_in_a_sheared_channel_stays_settled(dt):
     duct-like shear flow along x): parcels whose drag response time (7.5 us) is far below dt move
     at their terminal velocity, so over 60 s no parcel leaves the bed and the mean parcel velocity
     never points up. (Collision damping and isotropy applied after the drag push left shear
-    fluctuations turned upward in the velocities, rectified by the wall: <v_z> ~ +3 U_Stokes.)"""
-    H, W = 5e-3, 1e-3
-    grid = Grid.from_box((0, 0, 0), (5e-3, W, H), (5, 4, 10), (True, False, False))
-    rng = np.random.default_rng(2)
-    n = int(0.05 * H * 5e-3 * W / (np.pi / 6 * D ** 3 * 10))       # the solids of phi = 0.05, as a bed
-    x = np.c_[rng.random(n) * 5e-3, D / 2 + rng.random(n) * (W - D), D / 2 + rng.random(n) * 0.4e-3]
-    p = Particles(x, d=D, rho=RHO_P, weight=10.0)
-    model = make_collision_model("mppic", Walls.box(grid), seed=1)
-    model.prepare(p, grid, dt)
-    z0 = p.x[:, 2].copy()
-    mean_vz = []
-    for _ in range(int(round(60.0 / dt))):
-        y, z = p.x[:, 1] / W, p.x[:, 2] / H
-        uf = np.zeros((n, 3))
-        uf[:, 0] = 16 * 8e-3 * y * (1 - y) * z * (1 - z)           # peak 8 mm/s, as Q = 100 cm3/h
-        forcing = ParticleForcing(uf, np.full(n, 1.0 / TAU), np.tile([0.0, 0.0, -G * (1 - RHO_F / RHO_P)], (n, 1)))
+    fluctuations turned upward in the velocities, rectified by the wall: <v_z> ~ +3 U_Stokes.)
+
+    Over placement/isotropy seeds 1-20 and the test's 2/1 (benchmarks/seed_spread_dpm.md): the
+    largest mean v_z is -0.0016 to -0.012 U_Stokes, the mean height always drops (by 120-190 um)
+    and the highest parcel ends 224 um lower to 11 um higher than the highest start (seeds 6 and 8
+    at dt 0.1: +11 and +7 um, 0.15 d: the top parcel rearranging as the bed packs, not leaving it;
+    the test once asserted no rise at all, which held for its own seed only). Over the 42 runs the
+    highest parcel's rise is -1.16 +- 0.79 d: the bound is mean + 4 std dev, 2 d (a third of a
+    cell; the unfixed model threw parcels up at 3 U_Stokes, millimetres in a second)."""
+    largest_mean_vz, top_rise, mean_rise = sheared_bed(dt)
+    assert largest_mean_vz < 0.02 * U_STOKES
+    assert top_rise < 2 * D and mean_rise < 0   # nothing lifted off the bed
+
+
+def settle_column(dt, seed=2, model_seed=1):
+    """phi = 0.15 over the channel height, 10 cells, settling for 160 s. Returns (fastest upward
+    parcel velocity, largest mean v_z, final mean height, final mean |v_z|)."""
+    grid, p, model, forcing = _channel_column(0.15, 10, dt, seed, model_seed)
+    fastest_up, mean_up = 0.0, -np.inf
+    for _ in range(int(round(160.0 / dt))):
         model.advance(p, grid, forcing, dt)
-        mean_vz.append(p.v[:, 2].mean())
-    assert max(mean_vz) < 0.02 * U_STOKES
-    assert p.x[:, 2].max() <= z0.max() and p.x[:, 2].mean() <= z0.mean()   # nothing lifted off the bed
+        fastest_up, mean_up = max(fastest_up, p.v[:, 2].max()), max(mean_up, p.v[:, 2].mean())
+    return fastest_up, mean_up, p.x[:, 2].mean(), np.abs(p.v[:, 2]).mean()
 
 
 @pytest.mark.verification
@@ -142,18 +189,33 @@ def test_settling_column_forms_a_bed_several_cells_deep_without_being_thrown_up(
     must carry its weight near close packing, where the explicit packing stress is an unstable
     diffusion for these dt (h^2 / 2D ~ 0.1 s at theta = 0.58): unlimited, the bed never came to
     rest (<v_z> swinging to +2 U_Stokes, parcels thrown up at 12 U_Stokes, its centroid 0.9 mm
-    instead of ~0.6 mm). Limited, the stress only stops parcels: nothing moves up, the bed stays."""
-    grid, p, model, forcing = _channel_column(0.15, 10, dt)
-    fastest_up, mean_up = 0.0, -np.inf
-    for _ in range(int(round(160.0 / dt))):
-        model.advance(p, grid, forcing, dt)
-        fastest_up, mean_up = max(fastest_up, p.v[:, 2].max()), max(mean_up, p.v[:, 2].mean())
+    instead of ~0.6 mm). Limited, the stress only stops parcels: nothing moves up, the bed stays.
+
+    Over placement/isotropy seeds 1-20 and the test's 2/1, both dt (benchmarks/seed_spread_dpm.md):
+    no parcel ever moved up, the largest mean v_z is -7e-6 to -1.3e-4 U_Stokes and the centroid
+    0.996-1.013 of the packed one: every bound holds with a wide margin for any placement."""
+    fastest_up, mean_up, centroid, mean_abs_vz = settle_column(dt)
     assert fastest_up < 0.02 * U_STOKES and mean_up < 0.02 * U_STOKES
     solids = 0.15 * CHANNEL_H                           # m of solids per unit area
     centroid_packed = solids / 0.6 / 2                  # 0.625 mm: the bed at theta_cp throughout
     # bottom layers at theta 0.58: the centroid is that of a bed at close packing throughout
-    assert 0.8 * centroid_packed < p.x[:, 2].mean() < 1.05 * centroid_packed
-    assert abs(p.v[:, 2]).mean() < 0.02 * U_STOKES      # at rest
+    assert 0.8 * centroid_packed < centroid < 1.05 * centroid_packed
+    assert mean_abs_vz < 0.02 * U_STOKES      # at rest
+
+
+def deep_bed(seed=2, model_seed=1):
+    """phi = 0.3 over the channel height in 40 cells, settling for 200 s at dt 0.1 s. Returns a dict:
+    the largest cell theta, the mean theta of the lower 12 cells, the mean |v_z|, whether parcels and
+    solid volume were conserved and every parcel is inside the channel."""
+    dt = 0.1
+    grid, p, model, forcing = _channel_column(0.3, 40, dt, seed, model_seed)
+    n, volume0 = p.n, p.parcel_volume.sum()
+    for _ in range(2000):                               # 200 s: settled in ~150 s
+        model.advance(p, grid, forcing, dt)
+    return {"theta_max": model.theta.max(), "theta_lower": model.theta[:, :, :12].mean(),
+            "mean_abs_vz": np.abs(p.v[:, 2]).mean(),
+            "conserved": p.n == n and model.theta.sum() * grid.cell_volume == pytest.approx(volume0, rel=1e-12),
+            "inside": bool(np.all((p.x[:, 2] > 0) & (p.x[:, 2] < CHANNEL_H)))}
 
 
 @pytest.mark.verification
@@ -161,18 +223,17 @@ def test_deep_bed_is_held_at_close_packing():
     """phi = 0.3 over the 5 mm channel height in cells of 0.125 mm settles into a bed ~20 cells
     deep. The limited stress stops parcels but never pushes back, so such a bed crept to a max
     theta of 0.65 (bottom layers 0.62-0.63) against theta_cp = 0.6; the projection out of
-    over-packed cells must bring it back to close packing, parcels and solid volume conserved."""
-    dt = 0.1
-    grid, p, model, forcing = _channel_column(0.3, 40, dt)
-    n, volume0 = p.n, p.parcel_volume.sum()
-    for _ in range(2000):                               # 200 s: settled in ~150 s
-        model.advance(p, grid, forcing, dt)
-    theta_cp = 0.6
-    assert model.theta.max() < theta_cp + 0.005
-    assert model.theta[:, :, :12].mean() > theta_cp - 0.01   # the lower 1.5 mm packed, not loosened
-    assert abs(p.v[:, 2]).mean() < 0.02 * U_STOKES                  # at rest
-    assert p.n == n and model.theta.sum() * grid.cell_volume == pytest.approx(volume0, rel=1e-12)
-    assert np.all((p.x[:, 2] > 0) & (p.x[:, 2] < CHANNEL_H))
+    over-packed cells must bring it back to close packing, parcels and solid volume conserved.
+
+    Over placement/isotropy seeds 1-20 and the test's 2/1 (benchmarks/seed_spread_dpm.md): max
+    theta 0.6002-0.6074 (mean 0.6021, std dev 0.0022; the former bound theta_cp + 0.005 held for
+    18 of the 21), lower cells 0.5992-0.6051, mean |v_z| below 4e-5 U_Stokes. The bound on max
+    theta is mean + 4 std dev, theta_cp + 0.011, still far from the unfixed 0.65."""
+    bed, theta_cp = deep_bed(), 0.6
+    assert bed["theta_max"] < theta_cp + 0.011
+    assert bed["theta_lower"] > theta_cp - 0.01   # the lower 1.5 mm packed, not loosened
+    assert bed["mean_abs_vz"] < 0.02 * U_STOKES                  # at rest
+    assert bed["conserved"] and bed["inside"]
 
 
 @pytest.mark.unit
