@@ -22,7 +22,9 @@ def test_duct_momentum_balance_and_record(tmp_path):
     assert result["U"] == 1.0 and result["G"] == 0.0
     # the consistent forces meet the balance to solver tolerance (measured 3e-7); the direct
     # traction quadrature's defect is O(h^2): 3.6% at h_sphere = 0.3a on the simple cubic cell
-    # (benchmarks/dns_stokes.md), 3.0% measured here at 0.4a
+    # (benchmarks/dns_stokes.md), 3.0% measured here at 0.4a. Over RSA seeds 1-8
+    # (benchmarks/seed_spread_dns.md): traction 3.00-3.88% (mean + 4 std dev 4.7%), consistent
+    # 3.5e-8 to 5.9e-7, so both bounds hold for any placement
     assert result["force_balance_rel_diff_consistent"] < 1e-5
     assert result["force_balance_rel_diff"] < 0.05
     # <F> uses the section's phi (seed: ns (4/3) pi a^3 / (L H^2))

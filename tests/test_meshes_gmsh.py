@@ -101,7 +101,11 @@ def test_tube_mesh_groups_and_volume(tmp_path):
 @pytest.mark.verification
 @pytest.mark.parametrize("seed", [3, 4])
 def test_random_periodic_array_meshes(tmp_path, seed):
-    """phi = 0.2 with 24 spheres (the 5-seed, 100+-sphere sweep is in benchmarks/bench_meshes.py)."""
+    """phi = 0.2 with 24 spheres (the 5-seed, 100+-sphere sweep is in benchmarks/bench_meshes.py).
+
+    Every bound holds for any placement: the sphere-area error is set by h_sphere on each sphere
+    alone (measured 7.98e-3 to 8.14e-3 over seeds 0-4 with 24 and 100 spheres, benchmarks/meshes.md),
+    the fluid-volume excess is bracketed by that area deficit, and the periodic match is exact."""
     config = S.random_periodic(0.2, 24, seed=seed)
     rec = build_mesh(config, cli.DEFAULT_H_SPHERE, 0.8, tmp_path, f"r{seed}").record
     assert len(rec["sphere_area_mesh"]) == 24
