@@ -45,10 +45,14 @@ def test_random_periodic_is_reproducible_and_seed_dependent():
     assert a.to_record()["seed"] == 5
 
 
-@pytest.mark.parametrize("seed", [0, 7])
+@pytest.mark.parametrize("seed", [0, 7, 5007])
 def test_images_close_the_periodic_geometry(seed):
     """Every periodic translate of a present copy that cuts the box is itself present, and a copy
-    is present only if it cuts the box: so the geometry in the box is truly periodic."""
+    is present only if it cuts the box: so the geometry in the box is truly periodic.
+
+    Seed 5007 (found by benchmarks/bench_seed_audit.py) has a sphere crossing three faces whose
+    edge and corner images miss the box (it lies 0.67a and 0.92a from two faces, 1.14a from their
+    edge): a sphere crossing k faces has between k and 2^k - 1 images, not always 2^k - 1."""
     config = S.random_periodic(0.2, 24, seed=seed)
     lo, hi = config.box_min, config.box_max
     images = config.images()
@@ -61,8 +65,9 @@ def test_images_close_the_periodic_geometry(seed):
     for i, c in enumerate(config.centres):
         crossed = int(np.sum((c - 1 < lo) | (c + 1 > hi)))
         n_crossing += crossed > 0
-        # a sphere crossing k faces (face, edge, corner) has 2^k - 1 images
-        assert len(images[i]) == 2 ** crossed - 1
+        # a sphere crossing k faces has its k face images, and its edge and corner images (up to
+        # 2^k - 1 in all) only where it reaches the edge or corner (checked exactly above)
+        assert crossed <= len(images[i]) <= 2 ** crossed - 1
     assert n_crossing > 0
 
 
