@@ -119,6 +119,20 @@ def report() -> None:
              "/ (U_Stokes (1 - phi)^4.65) - 1. Random placement: uniform centres from "
              "`np.random.default_rng(seed)`; lattice: m^3 spheres, m a multiple of n_cells (uniform porosity). "
              "eps std = standard deviation of the cells' porosity at t = 0.", ""]
+    if rows:
+        def m(n, phi, t):
+            e = stats(rows, n, phi, t)
+            return f"{e.mean():+.1%}" if e.size else "-"
+        lines += ["**Result.** A random placement settles faster than the mean-field law, by more on finer grids "
+                  "(fewer particles per cell, larger porosity spread) and at larger phi, and by more the longer "
+                  "it runs (the convection is still growing at 0.08 s; the box's viscous time L^2 rho_f / eta is "
+                  f"1.6 s). At phi 0.2 and t = {TIMES[1]:g} s the mean excess is " +
+                  ", ".join(f"{m(n, 0.2, TIMES[1])} on {n}^3" for n in N_CELLS) +
+                  f" cells ({m(TEST_GRID, 0.2, TIMES[-1])} on {TEST_GRID}^3 at {TIMES[-1]:g} s). The excess is "
+                  "close to proportional to the standard deviation of the cells' porosity (slopes below). It "
+                  "depends on the grid (it grows as cells shrink towards a few particles), so for scenes that "
+                  "inject at random it is a resolution effect of the coupling to weigh against the cell size, "
+                  "not a property of the drag law: a lattice of the same spheres gives the law to round-off.", ""]
     lat = [r for r in rows if r["placement"] == "lattice"]
     if lat:
         relaxed = max(abs(r["error"]) for r in lat if r["t"] >= TIMES[1])
