@@ -10,6 +10,12 @@ benchmark (bench_oldroyd_arrays.py).
 Numbers measured when this was written (benchmarks/oldroyd_arrays.md), simple cubic: K_N = 6.8580,
 K(0.01) = 6.8592 (+1.8e-4), K(0.5) = 6.172, K(1) = 6.263, K(2) = 6.336, K(4) = 5.960;
 consistent force balance 2.6e-5, traction 2.7%; max eigenvalue of c 494 at Wi = 4.
+
+The random cell (RSA seed 1) against seeds 1-5 (benchmarks/seed_spread_oldroyd.md): every seed
+reaches Wi = 4 by steady Newton with a quadratic tail, SPD c, a max eigenvalue rising with Wi
+(85-187 at Wi 4, > 10 asserted) and the force balance to 1e-14; the last Newton residual is 1.4e-10
+to 9.9e-10 (seed 1 the largest): the 1e-9 bound is Newton's own absolute stopping tolerance, so it
+holds whenever the solve converges on it.
 """
 import functools
 import json
