@@ -15,12 +15,15 @@ is the drag of the DNS of section 2. The viscous term is the Laplacian form ``di
 explicit, first-order upwind) and the Oldroyd-B polymer stress (:mod:`dpm.fluid_polymer`: bounded
 MUSCL advection, explicit force stabilised by both-sides diffusion) are switches; the time derivative is always kept, so momentum is accounted for exactly.
 
-Velocity and pressure are solved together (a saddle-point system), to a relative residual ``rtol``:
-``direct`` is a sparse LU (SuperLU) with iterative refinement, for small grids (its fill grows fast in
-3D: 2.2k unknowns 0.09 s, 17k unknowns 14 s); ``fieldsplit`` is PETSc's FGMRES preconditioned by a
-Schur-complement field split (velocity block by hypre BoomerAMG, the Schur complement by its
-"selfp" approximation D diag(A)^-1 G, also BoomerAMG); ``auto`` picks by size. The report gives the
-method, the iterations (refinement sweeps for LU) and the residual reached. A
+Velocity and pressure are solved together (a saddle-point system, :class:`SaddlePointSystem`), to a
+relative residual ``rtol``: ``direct`` is a sparse LU (SuperLU) with iterative refinement, for small
+grids (its fill grows fast in 3D: 2.2k unknowns 0.09 s, 17k unknowns 14 s); ``fieldsplit`` is
+PETSc's FGMRES preconditioned by a Schur-complement field split (velocity block by hypre BoomerAMG,
+the Schur complement by its "selfp" approximation D diag(A)^-1 G, also BoomerAMG); ``lsc``
+(:mod:`dpm.fluid_krylov`) is FGMRES with a block-triangular preconditioner of banded Cholesky
+factors and a least-squares-commutator Schur complement, for long narrow grids such as the
+channel's; ``auto`` picks by size and bandwidth. The report gives the method, the iterations
+(refinement sweeps for LU) and the residual reached. A
 box without a pressure outlet has its pressure pinned in one fluid cell, whose continuity equation
 follows from the others; what that cell is left with is the volume imbalance of the step (zero
 when eps and the boundary fluxes are consistent).
@@ -33,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from dpm.fluid_krylov import LSCPreconditioner, band_order, fgmres
 from dpm.fluid_lattice import Lattice, lattices
 from dpm.fluid_polymer import advance_polymer_stress, polymer_force
 from dpm.grid import Grid
@@ -272,29 +276,156 @@ class ParticleCoupling:
     force: list      # 3 ndarrays (n_c,), N
 
 
+@dataclass
+class SaddlePointSystem:
+    """One step's linear system by blocks: the velocities u_c (c = 0, 1, 2), then the pressure p::
+
+        [A_c  B_c] [u_c]   [f_c]       A_c = K_c (M_c + V_c + R_c) + I_fixed   (N s/m)
+        [D_c  P  ] [p  ] = [g  ]       B_c = K_c W_c G_c,  D_c = K_p Div_c diag(eps_c)   (m^2)
+
+    with M_c = rho eps_c V / dt (the mass), V_c the viscous operator, R_c the particles' drag, W_c =
+    diag(eps_c V) + C_c the pressure weight (m^3), G_c the face gradient (1/m) and Div_c the
+    face-to-cell flux balance (m^2). The rows of prescribed velocities and pinned cells are
+    identities: K_c and K_p zero them in the blocks, I_fixed and P are the identities there.
+
+    The parts are kept apart, so that a step costs only their values and the matrix-vector product
+    applies them one by one; the blocks are assembled as matrices only for a factorisation.
+
+    Attributes
+    ----------
+    viscous : list of 3 csr_matrix
+        V_c, N s/m.
+    mass : list of 3 ndarrays
+        Diagonal of M_c, N s/m (0 for a steady solve).
+    drag, particle_weight : list of 3 sparse or None
+        R_c (N s/m) and C_c (m^3); None without particles.
+    eps : list of 3 ndarrays
+        eps_f on the face lattices.
+    operators : _StaticOperators
+        G_c, Div_c, the prescribed nodes and the pinned cells.
+    rhs : ndarray
+        [f_0, f_1, f_2, g]: N on free velocity rows, m/s on prescribed ones, m^3/s on the cells.
+    """
+
+    viscous: list
+    mass: list
+    drag: list
+    particle_weight: list
+    eps: list
+    operators: object
+    rhs: np.ndarray
+
+    @property
+    def fixed(self) -> list:
+        return self.operators.fixed
+
+    @property
+    def pinned(self) -> np.ndarray:
+        return self.operators.pinned
+
+    @property
+    def size(self) -> int:
+        return self.rhs.size
+
+    def split(self, x: np.ndarray):
+        """Three velocity parts and the pressure part of a vector of unknowns (views)."""
+        ends = np.cumsum([0] + [m.size for m in self.mass])
+        return [x[ends[c]:ends[c + 1]] for c in range(3)], x[ends[3]:]
+
+    def momentum(self, c: int, u: np.ndarray) -> np.ndarray:
+        """A_c u."""
+        force = self.viscous[c] @ u + self.mass[c] * u
+        if self.drag[c] is not None:
+            force += self.drag[c] @ u
+        return np.where(self.fixed[c], u, force)
+
+    def pressure_force(self, c: int, p: np.ndarray) -> np.ndarray:
+        """B_c p."""
+        g = self.operators.gradient[c] @ p
+        force = self._volume(c) * g
+        if self.particle_weight[c] is not None:
+            force += self.particle_weight[c] @ g
+        return np.where(self.fixed[c], 0.0, force)
+
+    def flux(self, c: int, u: np.ndarray) -> np.ndarray:
+        """D_c u."""
+        return np.where(self.pinned, 0.0, self.operators.divergence[c] @ (self.eps[c] * u))
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """The system matrix times ``x``, block by block."""
+        u, p = self.split(x)
+        rows = [self.momentum(c, u[c]) + self.pressure_force(c, p) for c in range(3)]
+        rows.append(sum(self.flux(c, u[c]) for c in range(3)) + np.where(self.pinned, p, 0.0))
+        return np.concatenate(rows)
+
+    def momentum_matrix(self, c: int) -> sp.csr_matrix:
+        """A_c as a sparse matrix."""
+        a = self.viscous[c] + sp.diags(self.mass[c])
+        if self.drag[c] is not None:
+            a = a + self.drag[c]
+        return (_zero_rows(a, self.fixed[c]) + sp.diags(self.fixed[c].astype(float))).tocsr()
+
+    def pressure_blocks(self):
+        """B_c and D_c as sparse matrices."""
+        B, D = [], []
+        for c, (G, div) in enumerate(zip(self.operators.gradient, self.operators.divergence)):
+            W = sp.diags(self._volume(c))
+            if self.particle_weight[c] is not None:
+                W = W + self.particle_weight[c]
+            B.append(_zero_rows(W @ G, self.fixed[c]))
+            D.append(_zero_rows(div @ sp.diags(self.eps[c]), self.pinned))
+        return B, D
+
+    def matrix(self) -> sp.csc_matrix:
+        """The whole system as one sparse matrix."""
+        A = [self.momentum_matrix(c) for c in range(3)]
+        B, D = self.pressure_blocks()
+        rows = [[A[0], None, None, B[0]],
+                [None, A[1], None, B[1]],
+                [None, None, A[2], B[2]],
+                [D[0], D[1], D[2], sp.diags(self.pinned.astype(float))]]
+        return sp.bmat(rows, format="csc")
+
+    def _volume(self, c: int) -> np.ndarray:
+        """eps_c V on lattice c (m^3)."""
+        return self.eps[c] * self.operators.node_volume[c]
+
+
+def _zero_rows(matrix, rows: np.ndarray) -> sp.csr_matrix:
+    """``matrix`` (sparse) with the rows where ``rows`` is True set to zero."""
+    m = sp.csr_matrix(matrix)
+    out = sp.csr_matrix((m.data * np.repeat(~rows, np.diff(m.indptr)), m.indices, m.indptr), m.shape)
+    out.eliminate_zeros()
+    return out
+
+
 class FluidSolver:
-    """Advances a :class:`FluidProblem` by backward-Euler steps; a sparse LU with iterative refinement.
+    """Advances a :class:`FluidProblem` by backward-Euler steps.
 
     Parameters
     ----------
     problem : FluidProblem
-    method : {"auto", "direct", "fieldsplit"}
-        Linear solver (module docstring); ``auto``: direct up to ``direct_limit`` unknowns.
+    method : {"auto", "direct", "fieldsplit", "lsc"}
+        Linear solver (module docstring); ``auto``: direct up to ``direct_limit`` unknowns, then
+        ``lsc`` if the grid is narrow enough (``band_limit``), else fieldsplit.
     rtol : float
         Relative residual ||A x - b|| / ||b|| the solve must reach.
     max_iterations : int
         FGMRES iterations (or LU refinement sweeps) allowed before the solve is declared failed.
     direct_limit : int
         Largest system ``auto`` solves directly.
+    band_limit : int
+        Largest bandwidth (cells) of the grid's pressure Laplacian, in reverse Cuthill-McKee order,
+        that ``auto`` solves with ``lsc``: its banded factors cost O(n kd^2) (the channel: kd = 40).
     preconditioner_reuse : int
-        Steps a fieldsplit preconditioner serves before it is rebuilt from the current matrix (the
-        matrix changes a little every step as the particles move); FGMRES starts from the last step.
+        Steps a fieldsplit or lsc preconditioner serves before it is rebuilt from the current matrix
+        (the matrix changes a little every step as the particles move); FGMRES starts from the last step.
     """
 
-    METHODS = ("auto", "direct", "fieldsplit")
+    METHODS = ("auto", "direct", "fieldsplit", "lsc")
 
     def __init__(self, problem: FluidProblem, method: str = "auto", rtol: float = 1e-10, max_iterations: int = 500,
-                 direct_limit: int = 1500, preconditioner_reuse: int = 10):
+                 direct_limit: int = 1500, band_limit: int = 200, preconditioner_reuse: int = 10):
         if method not in self.METHODS:
             raise FluidInputError(f"solver.method must be one of {self.METHODS}, got {method!r}")
         if not 0 < rtol < 1:
@@ -304,11 +435,14 @@ class FluidSolver:
         self.rtol = rtol
         self.max_iterations = max_iterations
         self.direct_limit = direct_limit
+        self.band_limit = band_limit
         if not preconditioner_reuse >= 1:
             raise FluidInputError(f"solver.preconditioner_reuse must be >= 1 step, got {preconditioner_reuse}")
         self.preconditioner_reuse = int(preconditioner_reuse)
-        self._ksp = None
+        self._preconditioner = None          # a PETSc KSP (fieldsplit) or an LSCPreconditioner
+        self._preconditioner_for = None      # (method, unknowns) it was built for
         self._operators = _StaticOperators(problem)
+        self._viscous = [ViscousOperator(problem, lat) for lat in problem.face_lattices]
 
     # ---- the step ------------------------------------------------------------------------------
     def step(self, state: FluidState, dt: float, porosity=None, porosity_faces=None,
@@ -342,17 +476,17 @@ class FluidSolver:
         if p.fluid.polymer:
             if not np.isfinite(dt):
                 raise FluidInputError("a steady solve (dt = inf) is not available with the polymer switch")
-            elastic = polymer_force(p, state, lambda lat, eps, eta: viscous_operator(p, lat, eps, eta))
+            elastic = polymer_force(p, state, lambda lat, eps, eta: self._viscous[lat.component](eps, eta))
             forces = [f + g for f, g in zip(forces, elastic)]
-        matrix, rhs = self._assemble(state, dt, eps_c, eps_f, coupling, forces)
-        method = self.method if self.method != "auto" else (
-            "direct" if matrix.shape[0] <= self.direct_limit else "fieldsplit")
+        system = self._assemble(state, dt, eps_c, eps_f, coupling, forces)
+        method = self.resolved_method(system.size)
         if method == "direct":
-            solution, residual, iterations = self._solve_direct(matrix, rhs)
+            solution, residual, iterations = self._solve_direct(system.matrix(), system.rhs)
         else:
             guess = np.concatenate(state.velocity + [state.pressure])   # warm start from the last step
             step_index = int(round((state.time + dt) / dt)) if np.isfinite(dt) else 1
-            solution, residual, iterations = self._solve_fieldsplit(matrix, rhs, guess, step_index)
+            solve = self._solve_fieldsplit if method == "fieldsplit" else self._solve_lsc
+            solution, residual, iterations = solve(system, guess, step_index)
         sizes = np.cumsum([0] + [l.size for l in p.face_lattices])
         velocity = [solution[sizes[c]:sizes[c + 1]] for c in range(3)]
         pressure = solution[sizes[3]:sizes[3] + p.cell_lattice.size]
@@ -366,13 +500,21 @@ class FluidSolver:
         ops = self._operators
         imbalance = 0.0 if ops.reference_cell is None else float(div[ops.reference_cell] * p.grid.cell_volume)
         div[ops.pinned] = 0.0
-        report = SolveReport(residual, iterations, method, matrix.shape[0], imbalance, float(np.max(np.abs(div))))
+        report = SolveReport(residual, iterations, method, system.size, imbalance, float(np.max(np.abs(div))))
         return new, report
 
     @property
     def fixed_nodes(self):
         """Per face lattice, True where the velocity is prescribed (walls, inflow, solid)."""
         return self._operators.fixed
+
+    def resolved_method(self, unknowns: int) -> str:
+        """The solver ``method`` stands for on a system of ``unknowns``."""
+        if self.method != "auto":
+            return self.method
+        if unknowns <= self.direct_limit:
+            return "direct"
+        return "lsc" if self._operators.pressure_banding()[1] <= self.band_limit else "fieldsplit"
 
     def divergence(self, state: FluidState) -> np.ndarray:
         """div(eps U) per cell (1/s)."""
@@ -399,43 +541,26 @@ class FluidSolver:
                     eps_f[axis][slab] = 1.0 - bc.volume_fraction
         return eps_f
 
-    def _assemble(self, state, dt, eps_c, eps_f, coupling, forces):
+    def _assemble(self, state, dt, eps_c, eps_f, coupling, forces) -> "SaddlePointSystem":
         p, ops = self.problem, self._operators
         rho, eta = p.fluid.density, p.fluid.implicit_viscosity
-        blocks_uu, blocks_up, rhs_u = [], [], []
+        viscous, mass, rhs_u = [], [], []
         for c, lat in enumerate(p.face_lattices):
-            volume = lat.node_volume.reshape(-1)
-            a = sp.diags(rho * eps_f[c] * volume / dt) + viscous_operator(p, lat, eps_f[c], eta)
+            volume = ops.node_volume[c]
+            viscous.append(self._viscous[c](eps_f[c], eta))
+            mass.append(rho * eps_f[c] * volume / dt)
             b = rho * state.porosity_faces[c] * state.velocity[c] * volume / dt + forces[c]
-            pressure_weight = sp.diags(eps_f[c] * volume)
+            b = b - eps_f[c] * volume * ops.gradient_const[c]
             if coupling is not None:
-                a = a + coupling.drag[c]
-                pressure_weight = pressure_weight + coupling.pressure[c]
-                b = b + coupling.force[c]
-            up = pressure_weight @ ops.gradient[c]
-            b = b - pressure_weight @ ops.gradient_const[c]
-            # prescribed-velocity rows (walls, inflow, solid nodes) become identities
-            fixed = ops.fixed[c]
-            keep = sp.diags((~fixed).astype(float))
-            a = keep @ a + sp.diags(fixed.astype(float))
-            up = keep @ up
-            b = np.where(fixed, ops.fixed_value[c], b)
-            blocks_uu.append(a.tocsr())
-            blocks_up.append(up.tocsr())
-            rhs_u.append(b)
-        div = [ops.divergence[c] @ sp.diags(eps_f[c]) for c in range(3)]
+                b = b + coupling.force[c] - coupling.pressure[c] @ ops.gradient_const[c]
+            rhs_u.append(np.where(ops.fixed[c], ops.fixed_value[c], b))
         rhs_p = -(eps_c - state.porosity) * p.grid.cell_volume / dt
         # pinned cells (solid cells, and one reference cell of a box without a pressure outlet, whose
         # continuity equation follows from the others) get p = 0 instead of their continuity equation
-        keep = (~ops.pinned).astype(float)
-        div = [sp.diags(keep) @ d for d in div]
         rhs_p[ops.pinned] = 0.0
-        pin = sp.diags(1.0 - keep)
-        rows = [[blocks_uu[0], None, None, blocks_up[0]],
-                [None, blocks_uu[1], None, blocks_up[1]],
-                [None, None, blocks_uu[2], blocks_up[2]],
-                [div[0], div[1], div[2], pin]]
-        return sp.bmat(rows, format="csc"), np.concatenate(rhs_u + [rhs_p])
+        none = [None] * 3
+        return SaddlePointSystem(viscous, mass, coupling.drag if coupling else none,
+                                 coupling.pressure if coupling else none, eps_f, ops, np.concatenate(rhs_u + [rhs_p]))
 
     def _solve_direct(self, matrix, rhs):
         scale = np.linalg.norm(rhs) or 1.0
@@ -450,25 +575,41 @@ class FluidSolver:
         raise FluidSolveError(f"fluid solve (direct): residual {residual:.3e} above solver.rtol {self.rtol:.1e} "
                               f"after {self.max_iterations} refinements (ill-conditioned: check dt and the grid)")
 
-    def _solve_fieldsplit(self, matrix, rhs, guess, step_index):
+    def _rebuild_due(self, method: str, unknowns: int, step_index: int) -> bool:
+        """Whether the preconditioner is rebuilt on this step: on steps 1, 1 + k, 1 + 2k, ...
+        (k = preconditioner_reuse), so that a run resumed from a checkpoint at a multiple of k
+        repeats the straight run exactly, and whenever there is none for this method and size."""
+        return self._preconditioner_for != (method, unknowns) or (step_index - 1) % self.preconditioner_reuse == 0
+
+    def _solve_lsc(self, system, guess, step_index):
+        if self._rebuild_due("lsc", system.size, step_index):
+            self._preconditioner = None     # the old factors go before the new ones are made
+            self._preconditioner = LSCPreconditioner(system, reorder=self._operators.pressure_banding()[0])
+            self._preconditioner_for = ("lsc", system.size)
+        solution, residual, iterations = fgmres(system.matvec, system.rhs, guess, self._preconditioner, self.rtol,
+                                                self.max_iterations)
+        if residual > self.rtol:
+            raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
+                                  f"solver.rtol {self.rtol:.1e}")
+        return solution, residual, iterations
+
+    def _solve_fieldsplit(self, system, guess, step_index):
         from petsc4py import PETSc
 
-        matrix = matrix.tocsr()
+        matrix = system.matrix().tocsr()
+        rhs = system.rhs
         comm = PETSc.COMM_SELF
         A = PETSc.Mat().createAIJ(size=matrix.shape, csr=(matrix.indptr.astype(PETSc.IntType),
                                                           matrix.indices.astype(PETSc.IntType), matrix.data), comm=comm)
-        # the preconditioner is rebuilt on steps 1, 1 + k, 1 + 2k, ... (k = preconditioner_reuse), so a
-        # run resumed from a checkpoint at a multiple of k repeats the straight run exactly
-        rebuild = self._ksp is None or self._ksp.getOperators()[0].getSize() != A.getSize() or (
-            (step_index - 1) % self.preconditioner_reuse == 0)
-        if rebuild:
-            if self._ksp is not None:
-                self._ksp.destroy()
-            self._ksp = self._fieldsplit_ksp(A, matrix.shape[0])
+        if self._rebuild_due("fieldsplit", system.size, step_index):
+            if self._preconditioner is not None and self._preconditioner_for[0] == "fieldsplit":
+                self._preconditioner.destroy()
+            self._preconditioner = self._fieldsplit_ksp(A, matrix.shape[0])
+            self._preconditioner_for = ("fieldsplit", system.size)
         else:
-            self._ksp.setOperators(A)
-            self._ksp.getPC().setReusePreconditioner(True)
-        ksp = self._ksp
+            self._preconditioner.setOperators(A)
+            self._preconditioner.getPC().setReusePreconditioner(True)
+        ksp = self._preconditioner
         b = PETSc.Vec().createWithArray(rhs.copy(), comm=comm)
         x = PETSc.Vec().createWithArray(guess.copy(), comm=comm)
         ksp.solve(b, x)
@@ -520,6 +661,7 @@ class _StaticOperators:
     def __init__(self, problem: FluidProblem):
         self.gradient, self.gradient_const, self.divergence = [], [], []
         self.fixed, self.fixed_value = [], []
+        self.node_volume = [lat.node_volume.reshape(-1) for lat in problem.face_lattices]
         G = np.asarray(problem.mean_pressure_gradient, float)
         solid_cells = problem.solid_mask(problem.cell_lattice)
         for c, lat in enumerate(problem.face_lattices):
@@ -533,11 +675,23 @@ class _StaticOperators:
             self.divergence.append(div)
             self.fixed.append(fixed)
             self.fixed_value.append(np.where(fixed, value, 0.0))
+        self._pressure_banding = None
         self.pinned = solid_cells.copy()
         self.reference_cell = None
         if not problem.has_pressure_outlet:
             self.reference_cell = int(np.argmin(solid_cells))   # the first fluid cell
             self.pinned[self.reference_cell] = True
+
+    def pressure_banding(self):
+        """(reorder, bandwidth): whether the pressure Laplacian's pattern has the narrower band in
+        reverse Cuthill-McKee order than in the lattice's (x slowest), and that band (cells). The
+        lattice order wins on the channel (one cross-section per band), RCM on a grid periodic along
+        its longest axis; the lsc factors follow the same choice."""
+        if self._pressure_banding is None:
+            laplacian = sum(abs(div) @ abs(div).T for div in self.divergence)
+            widths = [band_order(laplacian, reorder)[1] for reorder in (False, True)]
+            self._pressure_banding = (widths[1] < widths[0], min(widths))
+        return self._pressure_banding
 
 
 def _gradient_and_divergence(problem: FluidProblem, lat: Lattice):
@@ -603,36 +757,58 @@ def _wall_fraction(da, db):
     return np.where(cut, np.clip(theta, 0.1, 1.0), 1.0)
 
 
-def viscous_operator(problem: FluidProblem, lat: Lattice, eps: np.ndarray, eta: float) -> sp.csr_matrix:
-    """-div(eps eta grad u_c) integrated over each node's control volume (N per m/s).
+class ViscousOperator:
+    """-div(eps eta grad u_c) integrated over each node's control volume (N per m/s) on one lattice.
 
     Fluxes between neighbouring nodes use the mean eps of the pair, so they cancel in pairs (the
     term conserves momentum). A tangential wall (or inflow face) half a cell away contributes
     ``2 eta eps A / h (u - 0)``; an outflow face contributes nothing (zero normal gradient).
+
+    Every entry is ``eta sum_k w_k (eps_a + eps_b) / 2`` over the links k (node pairs a, b) it
+    collects, linear in eps: the sparsity pattern and the link weights w_k (m) are assembled once,
+    and each call computes only the values, as one sparse product with eps.
+
+    Parameters
+    ----------
+    problem : FluidProblem
+    lat : Lattice
+        The face lattice of one velocity component.
     """
-    grid = problem.grid
-    idx = lat.index()
-    eps = eps.reshape(lat.shape)
-    distance = None if problem.solid is None else problem.solid_distance(lat)
-    rows, cols, vals = [], [], []
-    diag = np.zeros(lat.shape)
-    for d in range(3):
-        h, area = grid.spacing[d], problem.face_area(d)
-        lo, hi = neighbour_pairs(lat.shape, d, grid.periodic[d])
-        if lo is not None:
-            a, b = idx[lo].reshape(-1), idx[hi].reshape(-1)
-            coef = (eta * area / h * 0.5 * (eps[lo] + eps[hi])).reshape(-1)
-            if distance is not None:
-                coef = coef / _wall_fraction(distance[a], distance[b])
-            rows += [a, b, a, b]; cols += [a, b, b, a]; vals += [coef, coef, -coef, -coef]
-        if not grid.periodic[d] and d != lat.component:
-            for side in range(2):
-                if problem.boundary(d, side).kind != "outflow":
-                    slab = lat.boundary_slab(d, side)
-                    diag[slab] += 2 * eta * area / h * eps[slab]
-    rows.append(idx.reshape(-1)); cols.append(idx.reshape(-1)); vals.append(diag.reshape(-1))
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(lat.size, lat.size))
+
+    def __init__(self, problem: FluidProblem, lat: Lattice):
+        grid = problem.grid
+        idx = lat.index()
+        distance = None if problem.solid is None else problem.solid_distance(lat)
+        rows, cols, a, b, w = [], [], [], [], []
+        for d in range(3):
+            h, area = grid.spacing[d], problem.face_area(d)
+            lo, hi = neighbour_pairs(lat.shape, d, grid.periodic[d])
+            if lo is not None:
+                i, j = idx[lo].reshape(-1), idx[hi].reshape(-1)
+                coef = np.full(i.size, area / h)
+                if distance is not None:
+                    coef = coef / _wall_fraction(distance[i], distance[j])
+                rows += [i, j, i, j]; cols += [i, j, j, i]; a += [i] * 4; b += [j] * 4
+                w += [coef, coef, -coef, -coef]
+            if not grid.periodic[d] and d != lat.component:
+                for side in range(2):
+                    if problem.boundary(d, side).kind != "outflow":
+                        slab = idx[lat.boundary_slab(d, side)].reshape(-1)
+                        rows.append(slab); cols.append(slab); a.append(slab); b.append(slab)
+                        w.append(np.full(slab.size, 2 * area / h))
+        rows, cols, a, b, w = (np.concatenate(v) for v in (rows, cols, a, b, w))
+        n = lat.size
+        entries, slot = np.unique(rows * n + cols, return_inverse=True)   # row-major: CSR order
+        self.shape = (n, n)
+        self.indices = entries % n
+        self.indptr = np.searchsorted(entries // n, np.arange(n + 1))
+        self.weights = sp.csr_matrix((np.concatenate([0.5 * w, 0.5 * w]),
+                                      (np.concatenate([slot, slot]), np.concatenate([a, b]))),
+                                     shape=(entries.size, n))
+
+    def __call__(self, eps: np.ndarray, eta: float) -> sp.csr_matrix:
+        """The operator at face porosity ``eps`` (flattened on the lattice) and viscosity ``eta`` (Pa s)."""
+        return sp.csr_matrix((eta * (self.weights @ eps), self.indices, self.indptr), shape=self.shape)
 
 
 def convective_force(problem: FluidProblem, state: FluidState):

@@ -102,9 +102,9 @@ SCHEMA = {
         "end": (float, REQUIRED, "end time, s"),
     },
     "solver": {
-        "method": (str, "auto", "fluid linear solver: auto | direct | fieldsplit"),
+        "method": (str, "auto", "fluid linear solver: auto | direct | fieldsplit | lsc"),
         "rtol": (float, 1e-8, "relative residual of the fluid solve"),
-        "preconditioner_reuse": (int, 10, "steps a fieldsplit preconditioner is reused (output.checkpoint_every "
+        "preconditioner_reuse": (int, 10, "steps a fieldsplit or lsc preconditioner is reused (output.checkpoint_every "
                                           "must be a multiple of it for a bit-identical resume)"),
         "sort_every": (int, 20, "steps between re-sorts of the parcels by cell, >= 1 (10-50 pays, DESIGN.md "
                                 "section 5)"),

@@ -54,9 +54,9 @@ def test_injection_and_outlet_removal_are_counted(tmp_path):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("method", ["direct", "fieldsplit"])
+@pytest.mark.parametrize("method", ["direct", "fieldsplit", "lsc"])
 def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
-    # fieldsplit reuses its preconditioner for 5 steps and warm-starts: the split falls on step 10
+    # fieldsplit and lsc reuse their preconditioner for 5 steps and warm-start: the split falls on step 10
     scene = scene_copy(tmp_path, "settling_box", {"[time]": f'[solver]\nmethod = "{method}"\n'
                                                             f'preconditioner_reuse = 5\n\n[time]'})
     straight, split = tmp_path / "straight", tmp_path / "split"

@@ -1,0 +1,182 @@
+"""The fixed-pattern assembly and the ``lsc`` solve of dpm.fluid (banded factors, least-squares
+commutator, FGMRES) against the definitions they replace and against the direct solve."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from dpm.coupling import ParticleGrid, implicit_coupling
+from dpm.fluid import Boundary, FluidProblem, FluidProperties, FluidSolver, FluidState, ViscousOperator
+from dpm.fluid_krylov import BandedCholesky, fgmres
+from dpm.grid import Grid
+from dpm.scene import annulus_solid
+
+# the seed's channel materials; cells of the shipped channel grid (0.5 x 0.25 x 0.5 mm)
+RHO, ETA, RHO_P, D_P, Q = 1220.0, 0.1, 2540.0, 73e-6, 100e-6 / 3600
+
+
+def channel(nx=60):
+    grid = Grid.from_box((0, 0, 0), (nx * 5e-4, 1e-3, 3e-3), (nx, 4, 6))
+    return FluidProblem(grid, FluidProperties(RHO, ETA),
+                        boundaries={"x-": Boundary("inflow", flow_rate=Q), "x+": Boundary("outflow")})
+
+
+def viscous_flux_form(problem, lat, eps, eta, u):
+    """-div(eps eta grad u) V from its definition: link fluxes eta A/h (eps_a + eps_b)/2 (u_b - u_a)
+    between neighbours, 2 eta A/h eps u to a wall or inflow face half a cell away."""
+    grid = problem.grid
+    u, eps = u.reshape(lat.shape), eps.reshape(lat.shape)
+    out = np.zeros(lat.shape)
+    for d in range(3):
+        h, area = grid.spacing[d], problem.face_area(d)
+        n = lat.shape[d]
+        lo = np.arange(n if grid.periodic[d] else n - 1)
+        hi = (lo + 1) % n
+        if grid.periodic[d] and n == 1:
+            continue
+        e_lo, e_hi = np.take(eps, lo, axis=d), np.take(eps, hi, axis=d)
+        flux = eta * area / h * 0.5 * (e_lo + e_hi) * (np.take(u, hi, axis=d) - np.take(u, lo, axis=d))
+        np.add.at(out, (slice(None),) * d + (lo,), -flux)
+        np.add.at(out, (slice(None),) * d + (hi,), flux)
+        if not grid.periodic[d] and d != lat.component:
+            for side, end in ((0, 0), (1, n - 1)):
+                if problem.boundary(d, side).kind != "outflow":
+                    s = (slice(None),) * d + (end,)
+                    out[s] += 2 * eta * area / h * eps[s] * u[s]
+    return out.reshape(-1)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("periodic", [(False, False, False), (True, False, False)])
+def test_fixed_pattern_viscous_operator_is_the_flux_form_at_every_porosity(periodic):
+    grid = Grid.from_box((0, 0, 0), (3e-3, 1e-3, 3e-3), (6, 4, 6), periodic)
+    boundaries = {} if periodic[0] else {"x-": Boundary("inflow", flow_rate=Q), "x+": Boundary("outflow")}
+    problem = FluidProblem(grid, FluidProperties(RHO, ETA), boundaries=boundaries)
+    rng = np.random.default_rng(3)
+    for lat in problem.face_lattices:
+        operator = ViscousOperator(problem, lat)       # pattern and link weights once
+        for _ in range(3):                             # values at three porosity fields
+            eps, u = rng.uniform(0.3, 1.0, lat.size), rng.standard_normal(lat.size)
+            exact = viscous_flux_form(problem, lat, eps, ETA, u)
+            np.testing.assert_allclose(operator(eps, ETA) @ u, exact, rtol=0, atol=1e-13 * np.abs(exact).max())
+        A = operator(eps, ETA)
+        assert abs(A - A.T).max() == 0.0               # symmetric: fluxes cancel in pairs
+
+
+def particle_step(problem, seed, dt=0.1, bed=1.5e-3):
+    """Porosity and implicit coupling of 4000 parcels (10 particles each): a bed of phi ~ 0.45
+    below z = ``bed`` and a dilute suspension above, as in the channel scene."""
+    rng = np.random.default_rng(seed)
+    lower, upper = np.asarray(problem.grid.origin), problem.grid.upper
+    n_bed, n_top = 3000, 1000
+    x = rng.uniform(lower, upper, (n_bed + n_top, 3))
+    x[:n_bed, 2] *= bed / upper[2]
+    volume = np.full(len(x), 10 * np.pi / 6 * D_P ** 3)
+    mass = RHO_P * volume
+    pg = ParticleGrid(problem, x)
+    eps_c, eps_f, _ = pg.porosity(volume, 0.3)
+    inv_tau = 18 * ETA / (RHO_P * D_P ** 2) * np.ones(len(x))
+    accel = np.tile([0.0, 0.0, -9.81 * (1 - RHO / RHO_P)], (len(x), 1))
+    v = 1e-4 * rng.standard_normal((len(x), 3))
+    return eps_c, eps_f, implicit_coupling(pg, mass, volume, inv_tau, v, accel, dt)
+
+
+@pytest.mark.unit
+def test_block_system_is_the_assembled_matrix():
+    problem = channel(12)
+    solver = FluidSolver(problem, method="lsc")
+    eps_c, eps_f, coupling = particle_step(problem, 0)
+    system = solver._assemble(FluidState.at_rest(problem), 0.1, eps_c, solver._inflow_porosity(eps_f), coupling,
+                              [np.zeros(l.size) for l in problem.face_lattices])
+    x = np.random.default_rng(1).standard_normal(system.size)
+    matrix = system.matrix()
+    np.testing.assert_allclose(system.matvec(x), matrix @ x, rtol=0, atol=1e-14 * np.abs(matrix @ x).max())
+    identities = np.concatenate(system.fixed + [system.pinned])
+    rows = sp.csr_matrix(matrix)[np.flatnonzero(identities)]
+    assert rows.nnz == np.count_nonzero(rows.data) == identities.sum() and np.all(rows.data == 1.0)
+
+
+@pytest.mark.unit
+def test_lsc_matches_the_direct_solve_and_a_reused_preconditioner_meets_the_tolerance():
+    # rtol is relative to ||b||, which the inflow rows (m/s) dominate: 1e-12 leaves the momentum and
+    # continuity rows (N, m^3/s) accurate to ~1e-6 of the velocities (1e-8, the scenes' value, to ~1%)
+    problem = channel()
+    rtol = 1e-12
+    lsc = FluidSolver(problem, method="lsc", rtol=rtol, preconditioner_reuse=3)
+    direct = FluidSolver(problem, method="direct", direct_limit=10 ** 6)
+    state = FluidState.at_rest(problem)
+    iterations = []
+    for step in range(3):            # the preconditioner of step 1 serves steps 2 and 3
+        eps_c, eps_f, coupling = particle_step(problem, step)
+        new, report = lsc.step(state, 0.1, eps_c, eps_f, coupling)
+        exact, _ = direct.step(state, 0.1, eps_c, eps_f, coupling)
+        assert report.method == "lsc" and report.residual <= rtol
+        iterations.append(report.iterations)
+        for a, b in zip(new.velocity + [new.pressure], exact.velocity + [exact.pressure]):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * np.abs(b).max())
+        state = exact
+    # a fresh preconditioner: a handful of iterations from rest; reused on a new bed (every parcel
+    # moved) it still converges, in more
+    assert iterations[0] <= 6, iterations
+    assert max(iterations[1:]) <= 40, iterations
+    assert lsc._preconditioner_for == ("lsc", report.unknowns)
+
+
+@pytest.mark.unit
+def test_lsc_with_solid_walls_and_a_pinned_pressure_matches_direct():
+    # axial flow in an annulus (volume-penalised solid cells pinned, a closed box in y and z): the
+    # prescribed and pinned rows are identities the preconditioner passes through
+    ri, ro, n = 0.025, 0.05, 24
+    h = 2 * ro / n
+    grid = Grid.from_box((0, -ro - h, -ro - h), (2 * h, ro + h, ro + h), (2, n + 2, n + 2), (True, False, False))
+    solid = annulus_solid({"axis": 0, "centre": [0, 0, 0], "inner_radius": ri, "outer_radius": ro})
+    problem = FluidProblem(grid, FluidProperties(1000.0, 0.01), mean_pressure_gradient=(-1.0, 0, 0), solid=solid)
+    states = [FluidSolver(problem, method=m, rtol=1e-12).step(FluidState.at_rest(problem), 0.05)
+              for m in ("lsc", "direct")]
+    (a, report), (b, _) = states
+    assert report.method == "lsc" and report.residual <= 1e-12 and report.iterations <= 20
+    np.testing.assert_allclose(a.velocity[0], b.velocity[0], rtol=0, atol=1e-6 * np.abs(b.velocity[0]).max())
+
+
+@pytest.mark.unit
+def test_banded_cholesky_takes_the_narrower_order():
+    n = 400
+    laplacian = sp.diags([-np.ones(n - 1), 2.01 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]).tocsr()
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(n)
+    natural = BandedCholesky(laplacian)
+    assert natural.bandwidth == 1 and natural.order is None
+    np.testing.assert_allclose(natural.solve(laplacian @ x), x, rtol=1e-10)
+    single = BandedCholesky(laplacian, single=True)   # condition number 1.6e4: single precision to ~1e-3
+    assert 1e-8 < np.abs(single.solve(laplacian @ x) - x).max() / np.abs(x).max() < 1e-2
+    shuffle = rng.permutation(n)
+    shuffled = laplacian[shuffle][:, shuffle]          # band lost in the given order, found by RCM
+    assert BandedCholesky(shuffled).bandwidth > 300
+    factor = BandedCholesky(shuffled, reorder=True)
+    assert factor.bandwidth == 1
+    np.testing.assert_allclose(factor.solve(shuffled @ x), x, rtol=1e-10)
+    with pytest.raises(np.linalg.LinAlgError):
+        BandedCholesky(-laplacian)
+
+
+@pytest.mark.unit
+def test_fgmres_reaches_the_true_residual_and_counts_iterations():
+    # a nonsymmetric system with a poor (diagonal) preconditioner: restarts are needed
+    n = 300
+    rng = np.random.default_rng(2)
+    A = sp.diags([-np.ones(n - 1), 2.5 * np.ones(n), -1.4 * np.ones(n - 1)], [-1, 0, 1]).tocsr()
+    b = rng.standard_normal(n)
+    x, residual, iterations = fgmres(lambda v: A @ v, b, np.zeros(n), lambda r: r / 2.5, 1e-12, 1000, restart=10)
+    assert residual == pytest.approx(np.linalg.norm(b - A @ x) / np.linalg.norm(b)) and residual <= 1e-12
+    assert 10 < iterations < 1000
+    _, _, none = fgmres(lambda v: A @ v, A @ x, x, lambda r: r, 1e-12, 1000)
+    assert none == 0                                   # an exact guess takes no iteration
+
+
+@pytest.mark.unit
+def test_auto_picks_lsc_for_the_channel_and_fieldsplit_for_a_wide_grid():
+    narrow = FluidSolver(channel(400))
+    assert narrow.resolved_method(10 ** 5) == "lsc" and narrow._operators.pressure_banding() == (False, 24)
+    assert narrow.resolved_method(1000) == "direct"
+    wide = Grid.from_box((0, 0, 0), (0.01, 0.1, 0.1), (5, 52, 52), (True, False, False))   # the annulus scenes'
+    wide_solver = FluidSolver(FluidProblem(wide, FluidProperties(RHO, ETA)))
+    assert wide_solver.resolved_method(10 ** 5) == "fieldsplit" and wide_solver._operators.pressure_banding()[0]
