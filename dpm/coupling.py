@@ -59,36 +59,77 @@ def _stencils(x, origin, spacing, shape, offset, periodic, lattice_shape, index,
 
 @numba.njit(**_JIT)
 def _outer_by_stencil(index, weight, q, n_nodes):
-    """sum_i q_i w_i w_i^T as COO triplets, one 8 x 8 block per distinct stencil.
+    """sum_i q_i w_i w_i^T as a CSR matrix (indptr, indices, data; columns sorted in each row).
 
-    A particle's stencil is fixed by its first node, so particles sharing it are summed into one
-    block before any sparse assembly: the triplets scale with the occupied nodes, not the particles.
+    A particle's stencil is fixed by its first node and by the axes along which it is clamped
+    (within half a cell of a wall both nodes of an axis are the wall node), so particles sharing
+    both are summed into one 8 x 8 block first: the work after the particle loop scales with the
+    occupied nodes, not the particles. A node is a corner of up to 8 blocks; its row collects their
+    entries, and a marker per column merges those that fall on the same node (at most 27).
     """
-    slot = -np.ones(n_nodes, np.int64)
-    blocks = np.zeros((index.shape[0], 8, 8))
-    nodes = np.empty((index.shape[0], 8), np.int64)
+    slot = -np.ones(8 * n_nodes, np.int64)
+    block_of = np.empty(index.shape[0], np.int64)
     used = 0
     for p in range(index.shape[0]):
-        base = index[p, 0]
+        clamped = ((index[p, 4] == index[p, 0]) * 4 + (index[p, 2] == index[p, 0]) * 2
+                   + (index[p, 1] == index[p, 0]))
+        base = 8 * index[p, 0] + clamped
         if slot[base] < 0:
             slot[base] = used
-            nodes[used] = index[p]
             used += 1
-        b = slot[base]
+        block_of[p] = slot[base]
+    blocks = np.zeros((used, 8, 8))
+    nodes = np.empty((used, 8), np.int64)
+    for p in range(index.shape[0]):
+        b = block_of[p]
+        nodes[b] = index[p]
         for a in range(8):
             qa = q[p] * weight[p, a]
             for c in range(8):
                 blocks[b, a, c] += qa * weight[p, c]
-    rows = np.empty(used * 64, np.int64)
-    cols = np.empty(used * 64, np.int64)
-    vals = np.empty(used * 64)
-    m = 0
+    # row r's candidate entries: 8 per (block, corner a) with nodes[block, a] == r
+    start = np.zeros(n_nodes + 1, np.int64)
     for b in range(used):
         for a in range(8):
+            start[nodes[b, a] + 1] += 8
+    for r in range(n_nodes):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    cols = np.empty(start[n_nodes], np.int64)
+    vals = np.empty(start[n_nodes])
+    for b in range(used):
+        for a in range(8):
+            r = nodes[b, a]
             for c in range(8):
-                rows[m], cols[m], vals[m] = nodes[b, a], nodes[b, c], blocks[b, a, c]
+                cols[fill[r]] = nodes[b, c]
+                vals[fill[r]] = blocks[b, a, c]
+                fill[r] += 1
+    # merge equal columns within each row, then sort the row (insertion sort: <= 27 entries)
+    position = -np.ones(n_nodes, np.int64)
+    indptr = np.zeros(n_nodes + 1, np.int64)
+    indices = np.empty(start[n_nodes], np.int64)
+    data = np.empty(start[n_nodes])
+    m = 0
+    for r in range(n_nodes):
+        row_start = m
+        for e in range(start[r], start[r + 1]):
+            col = cols[e]
+            if position[col] >= row_start:
+                data[position[col]] += vals[e]
+            else:
+                position[col] = m
+                indices[m] = col
+                data[m] = vals[e]
                 m += 1
-    return rows, cols, vals
+        for i in range(row_start + 1, m):
+            col, val = indices[i], data[i]
+            j = i - 1
+            while j >= row_start and indices[j] > col:
+                indices[j + 1], data[j + 1] = indices[j], data[j]
+                j -= 1
+            indices[j + 1], data[j + 1] = col, val
+        indptr[r + 1] = m
+    return indptr, indices[:m], data[:m]
 
 
 @numba.njit(**_JIT)
@@ -128,8 +169,8 @@ class Stencil:
     def outer(self, q: np.ndarray) -> sp.csr_matrix:
         """sum_i q_i w_i w_i^T: the lattice operator of a per-particle linear response."""
         n = self.lattice.size
-        rows, cols, vals = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64), n)
-        return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        indptr, indices, data = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64), n)
+        return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
 class ParticleGrid:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from dpm.coupling import ParticleGrid, implicit_coupling
+from dpm.coupling import ParticleGrid, Stencil, implicit_coupling
 from dpm.fluid import Boundary, FluidProblem, FluidProperties, FluidSolver, FluidState, ViscousOperator
 from dpm.fluid_krylov import BandedCholesky, fgmres
 from dpm.grid import Grid
@@ -78,6 +78,26 @@ def particle_step(problem, seed, dt=0.1, bed=1.5e-3):
     accel = np.tile([0.0, 0.0, -9.81 * (1 - RHO / RHO_P)], (len(x), 1))
     v = 1e-4 * rng.standard_normal((len(x), 3))
     return eps_c, eps_f, implicit_coupling(pg, mass, volume, inv_tau, v, accel, dt)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("periodic", [(False, False, False), (True, True, False)])
+def test_particle_outer_product_is_the_sum_of_stencil_outer_products(periodic):
+    # particles everywhere, some beyond the walls (clamped stencils) and on a 2-node periodic axis
+    grid = Grid.from_box((0, 0, 0), (2e-3, 1e-3, 2e-3), (4, 2, 4), periodic)
+    lattices = FluidProblem(grid, FluidProperties(RHO, ETA)).face_lattices
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-2e-4, [2.2e-3, 1.2e-3, 2.2e-3], (500, 3))
+    q = rng.uniform(0.5, 2.0, len(x))
+    for lat in lattices:
+        st = Stencil.of(lat, x)
+        dense = np.zeros((lat.size, lat.size))
+        for i in range(len(x)):
+            w = np.bincount(st.index[i], st.weight[i], minlength=lat.size)
+            dense += q[i] * np.outer(w, w)
+        K = st.outer(q)
+        assert K.has_canonical_format                  # sorted, no duplicate entries
+        np.testing.assert_allclose(K.toarray(), dense, rtol=0, atol=1e-13 * dense.max())
 
 
 @pytest.mark.unit
