@@ -73,19 +73,28 @@ def shear_rate(problem, state) -> np.ndarray:
     return np.sqrt(2.0 * np.einsum("nij,nij->n", D, D))
 
 
+_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])   # the packed component of each (i, j)
+
+
 def _full(tau):
-    t = np.empty(tau.shape[:-1] + (3, 3))
-    for m, (i, j) in enumerate(PAIRS):
-        t[..., i, j] = t[..., j, i] = tau[..., m]
-    return t
+    return tau[..., _FULL]
 
 
 def _packed(t):
-    return np.stack([t[..., i, j] for i, j in PAIRS], axis=-1)
+    rows, cols = zip(*PAIRS)
+    return t[..., rows, cols]
 
 
 def _minmod(a, b):
-    return np.where(a * b > 0, np.sign(a) * np.minimum(np.abs(a), np.abs(b)), 0.0)
+    # the argument nearer zero if both have one sign, else 0: without the products and signs
+    return np.maximum(np.minimum(a, b), 0.0) + np.minimum(np.maximum(a, b), 0.0)
+
+
+def _along(a, start, stop, axis):
+    """``a[start:stop]`` along ``axis``, a view."""
+    index = [slice(None)] * a.ndim
+    index[axis] = slice(start, stop)
+    return a[tuple(index)]
 
 
 def _advection(problem, state, tau):
@@ -106,15 +115,15 @@ def _advection(problem, state, tau):
         u = state.velocity[d].reshape(lat.shape)
         if grid.periodic[d]:
             u = np.concatenate([u, np.take(u, [0], axis=d)], axis=d)   # faces 0..n
-        faces = np.arange(n + 1)           # face k lies between ghosted cells k+1 and k+2
-        c_left, c_right = np.take(g2, faces + 1, axis=d), np.take(g2, faces + 2, axis=d)
-        left = c_left + 0.5 * _minmod(c_left - np.take(g2, faces, axis=d), c_right - c_left)
-        right = c_right - 0.5 * _minmod(c_right - c_left, np.take(g2, faces + 3, axis=d) - c_right)
+        # face k (0..n) lies between ghosted cells k+1 and k+2
+        c_left, c_right = _along(g2, 1, n + 2, d), _along(g2, 2, n + 3, d)
+        left = c_left + 0.5 * _minmod(c_left - _along(g2, 0, n + 1, d), c_right - c_left)
+        right = c_right - 0.5 * _minmod(c_right - c_left, _along(g2, 3, n + 4, d) - c_right)
         un = u[..., None]
         flux = un * np.where(un > 0, left, right)
         h = grid.spacing[d]
-        out += (np.take(flux, faces[1:], axis=d) - np.take(flux, faces[:-1], axis=d)) / h
-        div_u += (np.take(u, faces[1:], axis=d) - np.take(u, faces[:-1], axis=d)) / h
+        out += (_along(flux, 1, n + 1, d) - _along(flux, 0, n, d)) / h
+        div_u += (_along(u, 1, n + 1, d) - _along(u, 0, n, d)) / h
     return (out - t * div_u[..., None]).reshape(-1, 6)
 
 
