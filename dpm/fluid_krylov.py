@@ -60,9 +60,6 @@ class BandedCholesky:
         Symmetric positive definite.
     reorder : bool
         Band it in reverse Cuthill-McKee order rather than as given (:func:`band_order`).
-    single : bool
-        Factor and solve in single precision: half the memory traffic of a solve, for matrices whose
-        condition number is far below 1e7 (the velocity blocks: about 10-100 on the channel).
 
     Raises
     ------
@@ -70,7 +67,7 @@ class BandedCholesky:
         The matrix is not positive definite.
     """
 
-    def __init__(self, matrix, reorder: bool = False, single: bool = False):
+    def __init__(self, matrix, reorder: bool = False):
         self.order, self.bandwidth = band_order(matrix, reorder)
         lower = sp.tril(matrix).tocoo()
         row, col = lower.row, lower.col
@@ -79,19 +76,18 @@ class BandedCholesky:
             row, col = at[row], at[col]
             upper = row < col      # an entry of the lower triangle that the ordering moved above the diagonal
             row[upper], col[upper] = col[upper], row[upper]
-        band = np.zeros((self.bandwidth + 1, matrix.shape[0]), np.float32 if single else np.float64)
+        band = np.zeros((self.bandwidth + 1, matrix.shape[0]))
         band[row - col, col] = lower.data
-        factor, self._solve = (lapack.spbtrf, lapack.spbtrs) if single else (lapack.dpbtrf, lapack.dpbtrs)
-        self.factor, info = factor(band, lower=1, overwrite_ab=1)
+        self.factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"banded Cholesky: leading minor {info} is not positive definite")
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """x with matrix @ x = rhs (float64)."""
+        """x with matrix @ x = rhs."""
         if self.order is None:
-            return self._solve(self.factor, rhs.astype(self.factor.dtype), lower=1)[0].astype(np.float64)
-        x, _ = self._solve(self.factor, rhs[self.order].astype(self.factor.dtype), lower=1)
-        out = np.empty(x.size)
+            return lapack.dpbtrs(self.factor, rhs, lower=1)[0]
+        x, _ = lapack.dpbtrs(self.factor, rhs[self.order], lower=1)
+        out = np.empty_like(x)
         out[self.order] = x
         return out
 
@@ -118,7 +114,7 @@ class LSCPreconditioner:
             rows = A[free]
             self.free.append(free)
             self.to_fixed.append(rows[:, fixed])
-            self.velocity.append(BandedCholesky(rows[:, free], reorder, single=True))
+            self.velocity.append(BandedCholesky(rows[:, free], reorder))
             self.inverse_diagonal.append(1.0 / A.diagonal())
         self.free_cells = np.flatnonzero(~system.pinned)
         B, D = system.pressure_blocks()

@@ -166,8 +166,6 @@ def test_banded_cholesky_takes_the_narrower_order():
     natural = BandedCholesky(laplacian)
     assert natural.bandwidth == 1 and natural.order is None
     np.testing.assert_allclose(natural.solve(laplacian @ x), x, rtol=1e-10)
-    single = BandedCholesky(laplacian, single=True)   # condition number 1.6e4: single precision to ~1e-3
-    assert 1e-8 < np.abs(single.solve(laplacian @ x) - x).max() / np.abs(x).max() < 1e-2
     shuffle = rng.permutation(n)
     shuffled = laplacian[shuffle][:, shuffle]          # band lost in the given order, found by RCM
     assert BandedCholesky(shuffled).bandwidth > 300
