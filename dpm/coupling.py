@@ -58,15 +58,18 @@ def _stencils(x, origin, spacing, shape, offset, periodic, lattice_shape, index,
 
 
 @numba.njit(**_JIT)
-def _outer_by_stencil(index, weight, q, n_nodes):
+def _outer_by_stencil(index, weight, q, lattice_shape):
     """sum_i q_i w_i w_i^T as a CSR matrix (indptr, indices, data; columns sorted in each row).
 
     A particle's stencil is fixed by its first node and by the axes along which it is clamped
     (within half a cell of a wall both nodes of an axis are the wall node), so particles sharing
     both are summed into one 8 x 8 block first: the work after the particle loop scales with the
-    occupied nodes, not the particles. A node is a corner of up to 8 blocks; its row collects their
-    entries, and a marker per column merges those that fall on the same node (at most 27).
+    occupied nodes, not the particles. Each block entry then lands in its row's slot for the
+    neighbour offset (dx, dy, dz) in {-1, 0, 1}^3 (27 slots, in column order unless an axis
+    wraps), and the rows are read out of the slots.
     """
+    lx, ly, lz = lattice_shape[0], lattice_shape[1], lattice_shape[2]
+    n_nodes = lx * ly * lz
     slot = -np.ones(8 * n_nodes, np.int64)
     block_of = np.empty(index.shape[0], np.int64)
     used = 0
@@ -87,47 +90,45 @@ def _outer_by_stencil(index, weight, q, n_nodes):
             qa = q[p] * weight[p, a]
             for c in range(8):
                 blocks[b, a, c] += qa * weight[p, c]
-    # row r's candidate entries: 8 per (block, corner a) with nodes[block, a] == r
-    start = np.zeros(n_nodes + 1, np.int64)
+    rows = np.zeros((n_nodes, 27))
+    xyz = np.empty((8, 3), np.int64)
     for b in range(used):
         for a in range(8):
-            start[nodes[b, a] + 1] += 8
-    for r in range(n_nodes):
-        start[r + 1] += start[r]
-    fill = start[:-1].copy()
-    cols = np.empty(start[n_nodes], np.int64)
-    vals = np.empty(start[n_nodes])
-    for b in range(used):
+            node = nodes[b, a]
+            xyz[a, 0], xyz[a, 1], xyz[a, 2] = node // (ly * lz), (node // lz) % ly, node % lz
         for a in range(8):
-            r = nodes[b, a]
             for c in range(8):
-                cols[fill[r]] = nodes[b, c]
-                vals[fill[r]] = blocks[b, a, c]
-                fill[r] += 1
-    # merge equal columns within each row, then sort the row (insertion sort: <= 27 entries)
-    position = -np.ones(n_nodes, np.int64)
+                k = 0
+                for axis, extent in ((0, lx), (1, ly), (2, lz)):
+                    d = xyz[c, axis] - xyz[a, axis]
+                    if d > 1:        # a periodic axis wrapped: the neighbour on the other side
+                        d -= extent
+                    elif d < -1:
+                        d += extent
+                    k = 3 * k + d + 1
+                rows[nodes[b, a], k] += blocks[b, a, c]
     indptr = np.zeros(n_nodes + 1, np.int64)
-    indices = np.empty(start[n_nodes], np.int64)
-    data = np.empty(start[n_nodes])
+    indices = np.empty(27 * n_nodes, np.int64)
+    data = np.empty(27 * n_nodes)
     m = 0
     for r in range(n_nodes):
         row_start = m
-        for e in range(start[r], start[r + 1]):
-            col = cols[e]
-            if position[col] >= row_start:
-                data[position[col]] += vals[e]
-            else:
-                position[col] = m
-                indices[m] = col
-                data[m] = vals[e]
-                m += 1
-        for i in range(row_start + 1, m):
-            col, val = indices[i], data[i]
-            j = i - 1
+        x, y, z = r // (ly * lz), (r // lz) % ly, r % lz
+        for k in range(27):
+            if rows[r, k] == 0.0:
+                continue
+            col = ((((x + k // 9 - 1) % lx) * ly + (y + (k // 3) % 3 - 1) % ly) * lz + (z + k % 3 - 1) % lz)
+            # insert in column order, merging a column reached by two offsets (a 2-node periodic axis)
+            j = m - 1
             while j >= row_start and indices[j] > col:
-                indices[j + 1], data[j + 1] = indices[j], data[j]
                 j -= 1
-            indices[j + 1], data[j + 1] = col, val
+            if j >= row_start and indices[j] == col:
+                data[j] += rows[r, k]
+                continue
+            for i in range(m, j + 1, -1):
+                indices[i], data[i] = indices[i - 1], data[i - 1]
+            indices[j + 1], data[j + 1] = col, rows[r, k]
+            m += 1
         indptr[r + 1] = m
     return indptr, indices[:m], data[:m]
 
@@ -169,7 +170,8 @@ class Stencil:
     def outer(self, q: np.ndarray) -> sp.csr_matrix:
         """sum_i q_i w_i w_i^T: the lattice operator of a per-particle linear response."""
         n = self.lattice.size
-        indptr, indices, data = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64), n)
+        indptr, indices, data = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64),
+                                                  np.asarray(self.lattice.shape, np.int64))
         return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
