@@ -175,7 +175,8 @@ def write(rows, full, notes):
              f"Produced by `benchmarks/bench_scenes.py`. {notes['machine']}. Load average {notes['load_before']} "
              f"before, {notes['load_after']} after (two other jobs shared the 2 cores). Before: dpm/fluid.py of "
              f"{BEFORE} (PETSc fieldsplit, scipy assembly every step); after: today's (lsc). Everything else is "
-             "today's code in both. Seconds per step, mean over the window after its first step; it. = iterations per step.", "",
+             "today's code in both, the polymer stress update (dpm/fluid_polymer.py) included. Seconds per step, "
+             "mean over the window after its first step; it. = iterations per step.", "",
              "| scene | window | fluid | method | parcels | it. | build (s) / reuse | " + " | ".join(PHASES)
              + " | total |", "|---|---|---|---|---|---|---|" + "---|" * (len(PHASES) + 1)]
     for r in rows:
@@ -242,7 +243,8 @@ def main(argv=None):
         full[key] = (total, fluid)
     extra = [f"Measured full run: {item.replace('=', ': ')} s wall time." for item in args.full_run]
     if len(windows) == 1:
-        extra.append("No late state was given: the extrapolation uses the first steps only (few parcels), a lower bound.")
+        extra.append("No late state was given: the extrapolation uses the first steps only (few parcels), "
+                     "a lower bound.")
     write(rows, full, {"machine": machine(), "load_before": f"{load_before:.1f}",
                        "load_after": f"{os.getloadavg()[0]:.1f}", "extra": extra})
 

@@ -420,12 +420,19 @@ class FluidSolver:
     preconditioner_reuse : int
         Steps a fieldsplit or lsc preconditioner serves before it is rebuilt from the current matrix
         (the matrix changes a little every step as the particles move); FGMRES starts from the last step.
+    rebuild_iterations : int
+        lsc also rebuilds its preconditioner after a solve that took more FGMRES iterations than this
+        (on the channel a fresh one takes 2-3, one 40 steps old 5-9 while the bed is dilute and 21
+        once it has formed at t = 84 s; a build costs about as much as 10 iterations). The decision
+        depends only on the run's own history since the last scheduled build, so a resumed run
+        still repeats the straight one.
     """
 
     METHODS = ("auto", "direct", "fieldsplit", "lsc")
 
     def __init__(self, problem: FluidProblem, method: str = "auto", rtol: float = 1e-10, max_iterations: int = 500,
-                 direct_limit: int = 1500, band_limit: int = 200, preconditioner_reuse: int = 10):
+                 direct_limit: int = 1500, band_limit: int = 200, preconditioner_reuse: int = 10,
+                 rebuild_iterations: int = 10):
         if method not in self.METHODS:
             raise FluidInputError(f"solver.method must be one of {self.METHODS}, got {method!r}")
         if not 0 < rtol < 1:
@@ -439,6 +446,8 @@ class FluidSolver:
         if not preconditioner_reuse >= 1:
             raise FluidInputError(f"solver.preconditioner_reuse must be >= 1 step, got {preconditioner_reuse}")
         self.preconditioner_reuse = int(preconditioner_reuse)
+        self.rebuild_iterations = rebuild_iterations
+        self._last_iterations = 0
         self._preconditioner = None          # a PETSc KSP (fieldsplit) or an LSCPreconditioner
         self._preconditioner_for = None      # (method, unknowns) it was built for
         self._operators = _StaticOperators(problem)
@@ -582,12 +591,13 @@ class FluidSolver:
         return self._preconditioner_for != (method, unknowns) or (step_index - 1) % self.preconditioner_reuse == 0
 
     def _solve_lsc(self, system, guess, step_index):
-        if self._rebuild_due("lsc", system.size, step_index):
+        if self._last_iterations > self.rebuild_iterations or self._rebuild_due("lsc", system.size, step_index):
             self._preconditioner = None     # the old factors go before the new ones are made
             self._preconditioner = LSCPreconditioner(system, reorder=self._operators.pressure_banding()[0])
             self._preconditioner_for = ("lsc", system.size)
         solution, residual, iterations = fgmres(system.matvec, system.rhs, guess, self._preconditioner, self.rtol,
                                                 self.max_iterations)
+        self._last_iterations = iterations
         if residual > self.rtol:
             raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
                                   f"solver.rtol {self.rtol:.1e}")

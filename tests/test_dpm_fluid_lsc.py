@@ -198,3 +198,23 @@ def test_auto_picks_lsc_for_the_channel_and_fieldsplit_for_a_wide_grid():
     wide = Grid.from_box((0, 0, 0), (0.01, 0.1, 0.1), (5, 52, 52), (True, False, False))   # the annulus scenes'
     wide_solver = FluidSolver(FluidProblem(wide, FluidProperties(RHO, ETA)))
     assert wide_solver.resolved_method(10 ** 5) == "fieldsplit" and wide_solver._operators.pressure_banding()[0]
+
+
+@pytest.mark.unit
+def test_lsc_rebuilds_its_preconditioner_after_a_slow_solve():
+    problem = channel(30)
+    built = {}
+    for slow in (True, False):
+        solver = FluidSolver(problem, method="lsc", rtol=1e-12, preconditioner_reuse=100)
+        state, preconditioners, iterations = FluidState.at_rest(problem), [], []
+        for step in range(3):
+            eps_c, eps_f, coupling = particle_step(problem, step)
+            state, report = solver.step(state, 0.1, eps_c, eps_f, coupling)
+            preconditioners.append(solver._preconditioner)
+            iterations.append(report.iterations)
+            # slow: more iterations than the fresh preconditioner's first solve; else: never
+            solver.rebuild_iterations = iterations[0] if slow else 1000
+        assert iterations[1] > iterations[0], iterations   # the step-1 preconditioner on a new bed
+        built[slow] = preconditioners
+    assert built[True][1] is built[True][0] and built[True][2] is not built[True][1]   # rebuilt after it
+    assert built[False][2] is built[False][0]                                       # kept for 100 steps
