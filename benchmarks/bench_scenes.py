@@ -173,7 +173,7 @@ def write(rows, full, notes):
         writer.writerows(rows)
     lines = ["# Channel scenes: wall time per step by phase, before and after issue 16's fluid work", "",
              f"Produced by `benchmarks/bench_scenes.py`. {notes['machine']}. Load average {notes['load_before']} "
-             f"before, {notes['load_after']} after (two other jobs shared the 2 cores). Before: dpm/fluid.py of "
+             f"before, {notes['load_after']} after (other jobs shared the 2 cores). Before: dpm/fluid.py of "
              f"{BEFORE} (PETSc fieldsplit, scipy assembly every step); after: today's (lsc). Everything else is "
              "today's code in both, the polymer stress update (dpm/fluid_polymer.py) included. Seconds per step, "
              "mean over the window after its first step; it. = iterations per step.", "",
@@ -201,14 +201,24 @@ def write(rows, full, notes):
         values = np.array([r[phase] for r in rows])
         ax.bar(labels, values, bottom=bottom, label=phase)
         bottom += values
-    ax.set_yscale("log")
-    ax.set_ylim(1e-2, max(bottom) * 1.5)
     ax.set_ylabel("wall time per step (s)")
-    ax.set_title("channel scenes: seconds per step by phase (log scale)")
+    ax.set_title("channel scenes: seconds per step by phase")
     ax.legend(fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
     fig.savefig(HERE / "scenes_speed.png", dpi=120)
+
+
+def full_run(rows, n_steps=4000):
+    """{(scene, fluid): (minutes, of which fluid)} over ``n_steps``, from the mean of the windows."""
+    full = {}
+    for r in rows:
+        key = (r["scene"], r["fluid"])
+        same = [q for q in rows if (q["scene"], q["fluid"]) == key]
+        total = np.mean([q["total"] for q in same]) * n_steps / 60
+        fluid = np.mean([q["fluid assembly"] + q["fluid solve"] + q["polymer stress"] for q in same]) * n_steps / 60
+        full[key] = (total, fluid)
+    return full
 
 
 def main(argv=None):
@@ -233,15 +243,9 @@ def main(argv=None):
                                          (before, args.steps_before, 10)):
                 rows.append(timed_window(scene, module, steps, late, label, reuse))
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
-    full = {}
-    n_steps = 4000
-    for r in rows:
-        key = (r["scene"], r["fluid"])
-        same = [q for q in rows if (q["scene"], q["fluid"]) == key]
-        total = np.mean([q["total"] for q in same]) * n_steps / 60
-        fluid = np.mean([q["fluid assembly"] + q["fluid solve"] + q["polymer stress"] for q in same]) * n_steps / 60
-        full[key] = (total, fluid)
-    extra = [f"Measured full run: {item.replace('=', ': ')} s wall time." for item in args.full_run]
+    full = full_run(rows)
+    extra = [f"Measured: {label}: {seconds} s wall time." for label, seconds in
+             (item.rsplit("=", 1) for item in args.full_run)]
     if len(windows) == 1:
         extra.append("No late state was given: the extrapolation uses the first steps only (few parcels), "
                      "a lower bound.")
