@@ -229,7 +229,8 @@ def main(argv=None):
                         help="checkpoint of a channel_el0 run for the late window (skipped if absent)")
     parser.add_argument("--scenes", nargs="+", default=["channel_el0", "channel_el30"])
     parser.add_argument("--full-run", action="append", default=[],
-                        help="'scene=seconds' of a measured full run, shown beside the extrapolation")
+                        help="'label=seconds' of a measured (part of a) full run, shown beside the extrapolation")
+    parser.add_argument("--note", action="append", default=[], help="a line for the page, after the figures")
     args = parser.parse_args(argv)
     load_before = os.getloadavg()[0]
     before = fluid_module_before()
@@ -246,6 +247,7 @@ def main(argv=None):
     full = full_run(rows)
     extra = [f"Measured: {label}: {seconds} s wall time." for label, seconds in
              (item.rsplit("=", 1) for item in args.full_run)]
+    extra += args.note
     if len(windows) == 1:
         extra.append("No late state was given: the extrapolation uses the first steps only (few parcels), "
                      "a lower bound.")
