@@ -421,11 +421,12 @@ class FluidSolver:
         Steps a fieldsplit or lsc preconditioner serves before it is rebuilt from the current matrix
         (the matrix changes a little every step as the particles move); FGMRES starts from the last step.
     rebuild_iterations : int
-        lsc also rebuilds its preconditioner after a solve that took more FGMRES iterations than this
-        (on the channel a fresh one takes 2-3, one 40 steps old 5-9 while the bed is dilute and 21
-        once it has formed at t = 84 s; a build costs about as much as 10 iterations). The decision
-        depends only on the run's own history since the last scheduled build, so a resumed run
-        still repeats the straight one.
+        After a solve with a reused lsc preconditioner that took more FGMRES iterations than this,
+        lsc rebuilds it every step until the next scheduled build. On the channel a fresh one takes
+        2-5 iterations; one 100 steps old 5-9 while the bed is dilute (t < 80 s), but once it forms
+        (t = 84 s on) one a single step old takes 24-49, and a build costs 5-10 iterations. The
+        decision depends only on the history since the last scheduled build, so a resumed run still
+        repeats the straight one.
     """
 
     METHODS = ("auto", "direct", "fieldsplit", "lsc")
@@ -447,7 +448,7 @@ class FluidSolver:
             raise FluidInputError(f"solver.preconditioner_reuse must be >= 1 step, got {preconditioner_reuse}")
         self.preconditioner_reuse = int(preconditioner_reuse)
         self.rebuild_iterations = rebuild_iterations
-        self._last_iterations = 0
+        self._rebuild_every_step = False
         self._preconditioner = None          # a PETSc KSP (fieldsplit) or an LSCPreconditioner
         self._preconditioner_for = None      # (method, unknowns) it was built for
         self._operators = _StaticOperators(problem)
@@ -591,13 +592,18 @@ class FluidSolver:
         return self._preconditioner_for != (method, unknowns) or (step_index - 1) % self.preconditioner_reuse == 0
 
     def _solve_lsc(self, system, guess, step_index):
-        if self._last_iterations > self.rebuild_iterations or self._rebuild_due("lsc", system.size, step_index):
+        scheduled = self._rebuild_due("lsc", system.size, step_index)
+        if scheduled:
+            self._rebuild_every_step = False
+        fresh = scheduled or self._rebuild_every_step
+        if fresh:
             self._preconditioner = None     # the old factors go before the new ones are made
             self._preconditioner = LSCPreconditioner(system, reorder=self._operators.pressure_banding()[0])
             self._preconditioner_for = ("lsc", system.size)
         solution, residual, iterations = fgmres(system.matvec, system.rhs, guess, self._preconditioner, self.rtol,
                                                 self.max_iterations)
-        self._last_iterations = iterations
+        if not fresh and iterations > self.rebuild_iterations:
+            self._rebuild_every_step = True
         if residual > self.rtol:
             raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
                                   f"solver.rtol {self.rtol:.1e}")

@@ -207,8 +207,8 @@ def test_lsc_rebuilds_its_preconditioner_after_a_slow_solve():
     for slow in (True, False):
         solver = FluidSolver(problem, method="lsc", rtol=1e-12, preconditioner_reuse=100)
         state, preconditioners, iterations = FluidState.at_rest(problem), [], []
-        for step in range(3):
-            eps_c, eps_f, coupling = particle_step(problem, step)
+        for step in range(4):
+            eps_c, eps_f, coupling = particle_step(problem, min(step, 2))   # steps 3 and 4 on one bed
             state, report = solver.step(state, 0.1, eps_c, eps_f, coupling)
             preconditioners.append(solver._preconditioner)
             iterations.append(report.iterations)
@@ -216,5 +216,6 @@ def test_lsc_rebuilds_its_preconditioner_after_a_slow_solve():
             solver.rebuild_iterations = iterations[0] if slow else 1000
         assert iterations[1] > iterations[0], iterations   # the step-1 preconditioner on a new bed
         built[slow] = preconditioners
-    assert built[True][1] is built[True][0] and built[True][2] is not built[True][1]   # rebuilt after it
-    assert built[False][2] is built[False][0]                                       # kept for 100 steps
+    b = built[True]
+    assert b[1] is b[0] and b[2] is not b[1] and b[3] is not b[2]   # after the slow step: every step
+    assert all(p is built[False][0] for p in built[False])          # else kept for 100 steps
