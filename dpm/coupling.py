@@ -58,37 +58,79 @@ def _stencils(x, origin, spacing, shape, offset, periodic, lattice_shape, index,
 
 
 @numba.njit(**_JIT)
-def _outer_by_stencil(index, weight, q, n_nodes):
-    """sum_i q_i w_i w_i^T as COO triplets, one 8 x 8 block per distinct stencil.
+def _outer_by_stencil(index, weight, q, lattice_shape):
+    """sum_i q_i w_i w_i^T as a CSR matrix (indptr, indices, data; columns sorted in each row).
 
-    A particle's stencil is fixed by its first node, so particles sharing it are summed into one
-    block before any sparse assembly: the triplets scale with the occupied nodes, not the particles.
+    A particle's stencil is fixed by its first node and by the axes along which it is clamped
+    (within half a cell of a wall both nodes of an axis are the wall node), so particles sharing
+    both are summed into one 8 x 8 block first: the work after the particle loop scales with the
+    occupied nodes, not the particles. Each block entry then lands in its row's slot for the
+    neighbour offset (dx, dy, dz) in {-1, 0, 1}^3 (27 slots, in column order unless an axis
+    wraps), and the rows are read out of the slots.
     """
-    slot = -np.ones(n_nodes, np.int64)
-    blocks = np.zeros((index.shape[0], 8, 8))
-    nodes = np.empty((index.shape[0], 8), np.int64)
+    lx, ly, lz = lattice_shape[0], lattice_shape[1], lattice_shape[2]
+    n_nodes = lx * ly * lz
+    slot = -np.ones(8 * n_nodes, np.int64)
+    block_of = np.empty(index.shape[0], np.int64)
     used = 0
     for p in range(index.shape[0]):
-        base = index[p, 0]
+        clamped = ((index[p, 4] == index[p, 0]) * 4 + (index[p, 2] == index[p, 0]) * 2
+                   + (index[p, 1] == index[p, 0]))
+        base = 8 * index[p, 0] + clamped
         if slot[base] < 0:
             slot[base] = used
-            nodes[used] = index[p]
             used += 1
-        b = slot[base]
+        block_of[p] = slot[base]
+    blocks = np.zeros((used, 8, 8))
+    nodes = np.empty((used, 8), np.int64)
+    for p in range(index.shape[0]):
+        b = block_of[p]
+        nodes[b] = index[p]
         for a in range(8):
             qa = q[p] * weight[p, a]
             for c in range(8):
                 blocks[b, a, c] += qa * weight[p, c]
-    rows = np.empty(used * 64, np.int64)
-    cols = np.empty(used * 64, np.int64)
-    vals = np.empty(used * 64)
-    m = 0
+    rows = np.zeros((n_nodes, 27))
+    xyz = np.empty((8, 3), np.int64)
     for b in range(used):
         for a in range(8):
+            node = nodes[b, a]
+            xyz[a, 0], xyz[a, 1], xyz[a, 2] = node // (ly * lz), (node // lz) % ly, node % lz
+        for a in range(8):
             for c in range(8):
-                rows[m], cols[m], vals[m] = nodes[b, a], nodes[b, c], blocks[b, a, c]
-                m += 1
-    return rows, cols, vals
+                k = 0
+                for axis, extent in ((0, lx), (1, ly), (2, lz)):
+                    d = xyz[c, axis] - xyz[a, axis]
+                    if d > 1:        # a periodic axis wrapped: the neighbour on the other side
+                        d -= extent
+                    elif d < -1:
+                        d += extent
+                    k = 3 * k + d + 1
+                rows[nodes[b, a], k] += blocks[b, a, c]
+    indptr = np.zeros(n_nodes + 1, np.int64)
+    indices = np.empty(27 * n_nodes, np.int64)
+    data = np.empty(27 * n_nodes)
+    m = 0
+    for r in range(n_nodes):
+        row_start = m
+        x, y, z = r // (ly * lz), (r // lz) % ly, r % lz
+        for k in range(27):
+            if rows[r, k] == 0.0:
+                continue
+            col = ((((x + k // 9 - 1) % lx) * ly + (y + (k // 3) % 3 - 1) % ly) * lz + (z + k % 3 - 1) % lz)
+            # insert in column order, merging a column reached by two offsets (a 2-node periodic axis)
+            j = m - 1
+            while j >= row_start and indices[j] > col:
+                j -= 1
+            if j >= row_start and indices[j] == col:
+                data[j] += rows[r, k]
+                continue
+            for i in range(m, j + 1, -1):
+                indices[i], data[i] = indices[i - 1], data[i - 1]
+            indices[j + 1], data[j + 1] = col, rows[r, k]
+            m += 1
+        indptr[r + 1] = m
+    return indptr, indices[:m], data[:m]
 
 
 @numba.njit(**_JIT)
@@ -128,8 +170,9 @@ class Stencil:
     def outer(self, q: np.ndarray) -> sp.csr_matrix:
         """sum_i q_i w_i w_i^T: the lattice operator of a per-particle linear response."""
         n = self.lattice.size
-        rows, cols, vals = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64), n)
-        return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        indptr, indices, data = _outer_by_stencil(self.index, self.weight, np.ascontiguousarray(q, np.float64),
+                                                  np.asarray(self.lattice.shape, np.int64))
+        return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
 class ParticleGrid:
