@@ -27,6 +27,7 @@ import numpy as np
 
 from closure.laws import get_law
 from vesuspend import DATA
+from vesuspend.seeds import seed_list
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -214,20 +215,12 @@ def report(work: Path) -> None:
     print(f"wrote {HERE / 'dns_random_arrays.md'}")
 
 
-def _seeds(text: str) -> list[int]:
-    """'1-8', '4' or '4-8,2,3' (run in that order)."""
-    seeds = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        seeds += list(range(int(lo), int(hi or lo) + 1))
-    return seeds
-
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--series", choices=sorted(SERIES), default="ns24")
     parser.add_argument("--phi", type=float, nargs="+", default=[0.04, 0.08, 0.12, 0.16, 0.2])
-    parser.add_argument("--seeds", type=_seeds, default=[1, 2, 3], help="e.g. 1-8, 4 or 4-8,2,3")
+    parser.add_argument("--seeds", type=seed_list, default=[1, 2, 3], help="e.g. 1-8, 4 or 4-8,2,3")
     parser.add_argument("--gap", type=float, default=0.05, help="minimum surface gap of the RSA, units of a")
     parser.add_argument("--h-sphere", type=float, default=0.3)
     parser.add_argument("--h-bulk", type=float, default=0.6)

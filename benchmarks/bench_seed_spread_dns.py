@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vesuspend.seeds import seed_list
+
 HERE = Path(__file__).resolve().parent
 PHI = 0.2
 #: The tests' set-ups: spheres and mesh sizes (units of a).
@@ -33,13 +35,6 @@ SETS = {"ns8": {"ns": 8, "h_sphere": 0.25, "h_bulk": 0.5},
         # tests/test_dns_duct.py: the seed's duct cut to L = 8a, TL = 24a (24 spheres), h_sphere 0.4a
         "duct24": {"ns": 24, "h_sphere": 0.4, "h_bulk": 0.8}}
 
-
-def _seeds(text: str) -> list[int]:
-    seeds = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        seeds += list(range(int(lo), int(hi or lo) + 1))
-    return seeds
 
 
 def run(name: str, seeds: list[int], work: Path) -> None:
@@ -116,7 +111,7 @@ def report(work: Path) -> None:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", choices=sorted(SETS), action="append", default=[])
-    parser.add_argument("--seeds", type=_seeds, default=[1, 2, 3, 4, 5])
+    parser.add_argument("--seeds", type=seed_list, default=[1, 2, 3, 4, 5])
     parser.add_argument("--work", type=Path, default=HERE / "work" / "seed_spread_dns")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args(argv)

@@ -24,6 +24,7 @@ sys.path.insert(0, str(HERE.parent / "tests"))   # the tests' own set-ups
 
 import test_dpm_dem as dem  # noqa: E402
 import test_dpm_mppic as mppic  # noqa: E402
+from vesuspend.seeds import seed_list  # noqa: E402
 
 CSV = HERE / "seed_spread_dpm.csv"
 FIELDS = ["test", "seed", "model_seed", "quantity", "value", "limit", "wall_s"]
@@ -148,17 +149,10 @@ def report() -> None:
     print("\n".join(lines))
 
 
-def _seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
-
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=_seeds, default=[1, 2, 3, 4, 5])
+    parser.add_argument("--seeds", type=seed_list, default=[1, 2, 3, 4, 5])
     parser.add_argument("--only", nargs="+", choices=sorted(TESTS), default=list(TESTS))
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args(argv)
