@@ -9,7 +9,7 @@ export OMPI_MCA_rmaps_base_oversubscribe := 1
 export OMP_NUM_THREADS := 1
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup demo test test-unit test-verification bench clean
+.PHONY: setup demo test test-long test-unit test-verification bench clean
 
 setup: $(STAMP)
 
@@ -27,8 +27,17 @@ demo: setup
 	    --out results/dpm/channel_section
 	@echo "demo outputs: results/closure/ (fit, closure CSV/JSON, Figs. 2 and 5), results/fem_dns/ (DNS record, fields), results/dpm/channel_section/ (porosity_xz.png, bed_height.png)"
 
+# The unit and verification tests but the slowest and the mpirun ones, on both cores (one file per
+# worker, so that a module's solved fixtures are computed once); the dpm kernels are compiled into
+# Numba's cache first, so that the workers load them instead of each compiling its own.
 test: setup
-	$(PY) -m pytest -m "unit or verification" tests
+	$(PY) -m dpm.warmup
+	$(PY) -m pytest -n 2 --dist loadfile -m "(unit or verification) and not long and not mpi" tests
+
+# The rest: verification that takes minutes, and the mpirun jobs, one at a time.
+test-long: setup
+	$(PY) -m dpm.warmup
+	$(PY) -m pytest -m "long or mpi" tests
 
 test-unit: setup
 	$(PY) -m pytest -m unit tests

@@ -11,6 +11,7 @@ from fem_dns.runner import run_case  # noqa: E402
 
 
 @pytest.mark.verification
+@pytest.mark.long
 def test_duct_momentum_balance_and_record(tmp_path):
     raw = {"case": {"name": "duct"},
            "mesh": {"configuration": {"kind": "duct", "phi": 0.2, "seed": 1, "H": 8.0, "L": 8.0, "TL": 24.0},

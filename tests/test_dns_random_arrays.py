@@ -94,6 +94,7 @@ def test_random_array_records_and_closure_table(sweep):
 
 
 @pytest.mark.verification
+@pytest.mark.long
 def test_random_array_of_48_spheres_matches_van_der_hoef(tmp_path, reference_dir):
     raw = {"case": {"name": "random48"},
            "mesh": {"configuration": {"kind": "random_periodic", "phi": PHI, "ns": 48, "seed": 1},

@@ -72,7 +72,9 @@ def solved_cell(name, out_dir):
     return mesh_path, problem, newtonian, result
 
 
-@pytest.fixture(scope="module", params=list(CELLS))
+# the random cell's Wi path to 4 takes minutes: `make test-long` (CI runs both)
+@pytest.fixture(scope="module", params=[name if name == SIMPLE_CUBIC else pytest.param(name, marks=pytest.mark.long)
+                                        for name in CELLS])
 def runs(request, cell_dir):
     """(problem, Newtonian result, Oldroyd-B result) of each cell."""
     return solved_cell(request.param, cell_dir)[1:]
