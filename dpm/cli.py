@@ -22,8 +22,8 @@ from vesuspend.provenance import atomic_write_json, provenance
 
 #: the dpm modules holding Numba kernels that every scene runs; a collision model adds its own
 KERNEL_MODULES = ("kernels", "walls", "coupling")
-#: measured cold compile of a scene's kernels (README, "First run")
-COMPILE_TIME = {"none": "about 30 s", "mppic": "about 1 min", "dem_hertz": "about 1 min"}
+#: cold compile of a scene's kernels, measured on a fresh clone (NOTES.md, issue 17)
+COMPILE_TIME = {"none": "a few seconds", "mppic": "about 40 s", "dem_hertz": "about 30 s"}
 
 UNITS = ("Units: SI throughout (m, s, kg, Pa, Pa s); x along the flow or the axis, z up. "
          "Scene keys and their units: `dpm-settle keys`.")
@@ -70,6 +70,12 @@ def run_scene(args) -> int:
         if scene["drag"]["model"] != "closure":
             raise ValueError(f"--closure needs drag.model = 'closure'; the scene has {scene['drag']['model']!r}")
         scene["drag"]["file"] = str(args.closure.resolve())
+    model = scene["collisions"]["model"]
+    # before build: preparing a collision model already runs (and compiles) some of its kernels
+    if not args.quiet and uncached(Path(__file__).resolve().parent,
+                                   KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",))):
+        print(f"compiling the dpm kernels for collisions.model = {model!r}, once: {COMPILE_TIME.get(model, '')} "
+              f"on this 2-core machine; later runs load them from the cache", file=sys.stderr, flush=True)
     runner = build(scene)                     # every check happens here, before any output
     end = runner.end if args.end is None else args.end
     if not end > 0:
@@ -83,11 +89,6 @@ def run_scene(args) -> int:
         state = load_checkpoint(checkpoint, runner.solver.problem)
     output = scene["output"]
     recorder = Recorder(runner)
-    model = scene["collisions"]["model"]
-    cold = uncached(Path(__file__).resolve().parent, KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",)))
-    if cold and not args.quiet:
-        print(f"compiling the dpm kernels for collisions.model = {model!r}, once: {COMPILE_TIME[model]} on this "
-              f"2-core machine; later runs load them from the cache", file=sys.stderr, flush=True)
     started = time.perf_counter()
     timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
 

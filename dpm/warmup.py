@@ -28,7 +28,7 @@ def main() -> int:
             if uncached(package, cli.KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",)))}
     if not todo:
         return 0
-    print(f"setup: compiling the dpm kernels for {', '.join(todo)}, once (about a minute)", flush=True)
+    print(f"setup: compiling the dpm kernels for {', '.join(todo)}, once (about 1.5 min on 2 cores)", flush=True)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         for model, (scene, dt) in todo.items():
