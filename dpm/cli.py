@@ -88,7 +88,7 @@ def run_scene(args) -> int:
             raise ValueError(f"--resume: no checkpoint at {checkpoint}")
         state = load_checkpoint(checkpoint, runner.solver.problem)
     output = scene["output"]
-    recorder = Recorder(runner)
+    recorder = Recorder(runner, out if output["vtk"] else None)
     started = time.perf_counter()
     timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
 
@@ -119,12 +119,18 @@ def run_scene(args) -> int:
 class Recorder:
     """Diagnostics at the output cadence, and the result files at the end."""
 
-    def __init__(self, runner):
+    def __init__(self, runner, vtk_dir=None):
+        from dpm.vtk import VTKSeries
+
         self.runner = runner
         self.records = []
+        self.vtk = VTKSeries(vtk_dir, runner.solver.problem) if vtk_dir is not None else None
 
     def __call__(self, state, report):
         from dpm.diagnostics import particle_counts
+
+        if self.vtk is not None:
+            self.vtk(state)
 
         v = state.particles.v
         self.records.append({**report, **particle_counts(state),

@@ -114,6 +114,8 @@ SCHEMA = {
         "checkpoint_every": (int, 100, "steps between checkpoints"),
         "figures": (bool, True, "write eps_f(x, z) and h(x) figures at the end"),
         "bed_window": (float, 0.0, "length of the eps_bar window of Eq. 20, m (0: the box height)"),
+        "vtk": (bool, False, "write particles (.vtp) and grid fields (.vtr) for ParaView at every output step, "
+                             "with .pvd time series (dpm.vtk)"),
     },
 }
 FREE_SECTIONS = ("boundaries", "walls")

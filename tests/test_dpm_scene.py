@@ -233,3 +233,32 @@ def test_memory_estimate_counts_the_injection_to_the_end():
     assert need["parcels"] == pytest.approx(injected, abs=1)
     assert need["cells"] == 2000 * 4 * 10
     assert need["bytes"] == need["parcels"] * BYTES_PER_PARCEL["mppic"] + need["cells"] * BYTES_PER_CELL
+
+
+@pytest.mark.unit
+def test_paraview_series_reads_back_with_the_run_state(tmp_path):
+    pv = pytest.importorskip("pyvista")
+    out = tmp_path / "out"
+    path = scene_copy(tmp_path, "settling_box", {"[output]": "[output]\nvtk = true"})
+    assert main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    fields = np.load(out / "fields.npz")
+    series = pv.get_reader(str(out / "grid.pvd"))
+    # every = 5 over 20 steps of 2 ms: t = 0.01 ... 0.04 s
+    np.testing.assert_allclose(series.time_values, [0.01, 0.02, 0.03, 0.04], rtol=1e-9)
+    grid = pv.read(out / "vtk" / "grid_000020.vtr")
+    assert grid.n_cells == 27 and grid.bounds[1] == pytest.approx(4e-3)
+    # cell (i, j, k) of the run's porosity is VTK cell i + 3 j + 9 k, at that cell's centre
+    eps = fields["porosity"]
+    centres = grid.cell_centers().points
+    k = int(np.argmin(eps.reshape(-1)))
+    i, j, m = np.unravel_index(k, eps.shape)
+    vtk_index = i + 3 * j + 9 * m
+    assert grid.cell_data["porosity"][vtk_index] == pytest.approx(eps[i, j, m], rel=1e-8)
+    # VTK's cell-centre filter returns single precision points
+    np.testing.assert_allclose(centres[vtk_index], (np.array([i, j, m]) + 0.5) * 4e-3 / 3, rtol=1e-6)
+    particles = pv.read(out / "vtk" / "particles_000020.vtp")
+    assert particles.n_points == 1528
+    np.testing.assert_allclose(particles.point_data["diameter"], 200e-6)
+    # the parcels' volume over the box is the solid fraction the porosity field holds
+    solid = (np.pi / 6 * particles.point_data["diameter"] ** 3 * particles.point_data["weight"]).sum() / 4e-3 ** 3
+    assert solid == pytest.approx(1 - eps.mean(), rel=1e-9)
