@@ -45,15 +45,19 @@ def drop_stale_kernels(package: Path) -> bool:
     return True
 
 
-def uncached(package: Path, modules) -> list[str]:
-    """The ``modules`` (paths under ``package`` without ``.py``, e.g. ``"collisions/mppic"``) that
-    have no kernel in Numba's cache yet, i.e. whose kernels the next run compiles. Always empty
-    with ``NUMBA_CACHE_DIR`` set (the cache is elsewhere and not looked at)."""
+#: the dpm modules holding Numba kernels that every scene runs; a collision model adds its own
+KERNEL_MODULES = ("kernels", "walls", "coupling")
+
+
+def needs_compile(model: str) -> bool:
+    """Whether a scene with collision model ``model`` finds some of its kernel modules with no
+    kernel in Numba's cache, i.e. compiles on its first step. Always false with
+    ``NUMBA_CACHE_DIR`` set (the cache is elsewhere and not looked at)."""
     if os.environ.get("NUMBA_CACHE_DIR"):
-        return []
-    missing = []
-    for module in modules:
-        path = package / f"{module}.py"
-        if not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi")):
-            missing.append(module)
-    return missing
+        return False
+    package = Path(__file__).resolve().parent
+    for module in KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",)):
+        source = package / f"{module}.py"
+        if not any((source.parent / "__pycache__").glob(f"{source.stem}.*.nbi")):
+            return True
+    return False

@@ -17,11 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dpm._numba_cache import uncached
+from dpm._numba_cache import needs_compile
 from vesuspend.provenance import atomic_write_json, provenance
 
-#: the dpm modules holding Numba kernels that every scene runs; a collision model adds its own
-KERNEL_MODULES = ("kernels", "walls", "coupling")
 #: cold compile of a scene's kernels, measured on a fresh clone (NOTES.md, issue 17)
 COMPILE_TIME = {"none": "a few seconds", "mppic": "about 40 s", "dem_hertz": "about 30 s"}
 
@@ -72,8 +70,7 @@ def run_scene(args) -> int:
         scene["drag"]["file"] = str(args.closure.resolve())
     model = scene["collisions"]["model"]
     # before build: preparing a collision model already runs (and compiles) some of its kernels
-    if not args.quiet and uncached(Path(__file__).resolve().parent,
-                                   KERNEL_MODULES + (() if model == "none" else (f"collisions/{model}",))):
+    if not args.quiet and needs_compile(model):
         print(f"compiling the dpm kernels for collisions.model = {model!r}, once: {COMPILE_TIME.get(model, '')} "
               f"on this 2-core machine; later runs load them from the cache", file=sys.stderr, flush=True)
     runner = build(scene)                     # every check happens here, before any output
