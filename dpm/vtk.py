@@ -15,7 +15,9 @@ import numpy as np
 
 from vesuspend.provenance import atomic_write_text
 
+
 def _array(name: str, values: np.ndarray, components: int = 1) -> str:
+    """One ASCII Float64 DataArray of ``values`` (flattened), ``components`` per tuple."""
     values = np.asarray(values, dtype=np.float64).reshape(-1)
     text = " ".join(np.char.mod("%.9g", values))
     return (f'<DataArray type="Float64" Name="{name}" NumberOfComponents="{components}" format="ascii">'
