@@ -7,7 +7,10 @@ cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(python3-dolfinx python3-dolfinx-mpc python3-gmsh python3-numba python3-meshio
   python3-scipy python3-matplotlib python3-pytest python3-pytest-xdist python3-venv python3-pip python3-tomli
-  openmpi-bin libopenmpi-dev)
+  openmpi-bin libopenmpi-dev
+  # OpenBLAS (single-threaded) in place of the reference BLAS/LAPACK: the channel's banded Cholesky
+  # factors 2-5x faster (benchmarks/scenes_speed.md)
+  libopenblas0-serial)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
