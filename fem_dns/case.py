@@ -17,7 +17,9 @@ required value or a value of the wrong type is an error that names it)::
     [output]   dir, run_csv, table_csv, fields (write u, p for ParaView), cut_png (seed Fig. 3 cut),
                histogram_png (seed Fig. 4a)
     [oldroyd_b]  free-form options handed to fem_dns.oldroyd_b.solve (checked there)
-    [sweep]    "dotted.key" = [values, ...]: the case is run for every combination
+    [sweep]    "dotted.key" = [values, ...]: the case is run for every combination; a value that
+               is a table is merged into the table the key names, so that keys vary together:
+               "mesh.configuration" = [{phi = 0.04, ns = 24}, {phi = 0.2, ns = 122}]
 
 Relative paths are relative to the case file.
 """
@@ -137,9 +139,28 @@ def load_case(path) -> dict:
     return case
 
 
+def _set_sweep_value(node: dict, key: str, value, case_name: str) -> list[str]:
+    """Put one sweep value into the raw case ``node``; return its name parts. A table value
+    (``"mesh" = [{h_sphere = 0.22, h_bulk = 0.44}, ...]``) is merged into the table the key names,
+    so that values which belong together (ns with phi, h_bulk with h_sphere) vary together."""
+    parts = key.split(".")
+    for part in parts[:-1]:
+        if part not in node or not isinstance(node[part], dict):
+            raise DnsError(f"{case_name}: sweep key {key!r} names no table of the case")
+        node = node[part]
+    if not isinstance(value, dict):
+        node[parts[-1]] = value
+        return [f"{parts[-1]}={value}"]
+    target = node.setdefault(parts[-1], {})
+    if not isinstance(target, dict):
+        raise DnsError(f"{case_name}: sweep.{key} holds tables, but {key} is not a table of the case")
+    return [name for inner in sorted(value) for name in _set_sweep_value(target, inner, value[inner], case_name)]
+
+
 def expand_sweep(case: dict) -> list[dict]:
     """The cases of a ``[sweep]``: one per combination of the listed values, named
-    ``<name>__key=value...``; a case without ``[sweep]`` is returned alone."""
+    ``<name>__key=value...``; a case without ``[sweep]`` is returned alone. A value that is a
+    table is merged into the table its key names (see :func:`_set_sweep_value`)."""
     sweep = case.get("sweep") or {}
     if not sweep:
         return [case]
@@ -152,16 +173,42 @@ def expand_sweep(case: dict) -> list[dict]:
         raw = {t: copy.deepcopy(v) for t, v in case.items() if t in SCHEMA and t != "sweep"}
         suffix = []
         for key, value in zip(keys, values):
-            parts = key.split(".")
-            node = raw
-            for part in parts[:-1]:
-                if part not in node or not isinstance(node[part], dict):
-                    raise DnsError(f"{case['case']['name']}: sweep key {key!r} names no table of the case")
-                node = node[part]
-            node[parts[-1]] = value
-            suffix.append(f"{parts[-1]}={value}")
+            suffix += _set_sweep_value(raw, key, copy.deepcopy(value), case["case"]["name"])
         raw["case"]["name"] = case["case"]["name"] + "__" + "_".join(suffix)
         expanded = validate_case(raw, f"{case.get('source', '<case>')} [{', '.join(suffix)}]", Path("/"))
         expanded["source"] = case.get("source", "")
         cases.append(expanded)
     return cases
+
+
+def default_wi_path(Wi: float) -> list[float]:
+    """0.25, 0.5, 1, 2, 4, ... below Wi, then Wi."""
+    path = [w for w in (0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0) if w < Wi - 1e-12]
+    return path + [float(Wi)]
+
+
+def wi_path(case: dict) -> list[float]:
+    """The Wi an Oldroyd-B case's continuation converges at, in order: ``[oldroyd_b] wi_path``
+    below fluid.Wi (or :func:`default_wi_path`), then fluid.Wi."""
+    Wi = float(case["fluid"]["Wi"])
+    given = [float(w) for w in (case.get("oldroyd_b") or {}).get("wi_path", [])]
+    return sorted({w for w in given if 0 < w < Wi} | {Wi}) if given else default_wi_path(Wi)
+
+
+def build_configuration(spec: dict):
+    """The meshes.spheres configuration of a case's [mesh.configuration] table (geometry only,
+    numpy: no gmsh)."""
+    from meshes import spheres
+
+    spec = dict(spec)
+    kind = spec.pop("kind")
+    constructors = {"random_periodic": spheres.random_periodic, "duct": spheres.duct, "tube": spheres.tube}
+    try:
+        if kind in spheres.LATTICE_ALIASES:
+            return spheres.lattice(spheres.LATTICE_ALIASES[kind], **spec)
+        if kind not in constructors:
+            raise DnsError(f"mesh.configuration.kind must be one of "
+                           f"{sorted(set(spheres.LATTICE_ALIASES) | set(constructors))}, got {kind!r}")
+        return constructors[kind](**spec)
+    except TypeError as err:
+        raise DnsError(f"mesh.configuration for kind {kind!r}: {err}") from None

@@ -40,6 +40,7 @@ import numpy as np
 import ufl
 from dolfinx import fem
 
+from fem_dns.case import wi_path
 from fem_dns.continuation import (SteadyStateSettings, SteadyStateSolver, ViscoelasticSystem,
                                   continuation)
 from fem_dns.errors import DnsError
@@ -92,13 +93,7 @@ def validate_options(options: dict | None) -> dict:
     return options
 
 
-def default_wi_path(Wi: float) -> list[float]:
-    """0.25, 0.5, 1, 2, 4, ... below Wi, then Wi."""
-    path = [w for w in (0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0) if w < Wi - 1e-12]
-    return path + [float(Wi)]
-
-
-def solve(problem, case: dict, log=print) -> dict:
+def solve(problem, case: dict, log=print, checkpoint: str | None = None) -> dict:
     """Steady Oldroyd-B flow of ``problem`` at the case's (beta, Wi), reached by continuation.
 
     Parameters
@@ -107,6 +102,8 @@ def solve(problem, case: dict, log=print) -> dict:
     case : validated case dict (``fem_dns.case``): ``fluid.beta``, ``fluid.Wi`` and the optional
         ``[oldroyd_b]`` table.
     log : progress callback (print-like); only rank 0's messages are passed to it.
+    checkpoint : path stem of the continuation checkpoint, in place of ``[oldroyd_b] checkpoint``
+        (a Slurm task shares one between the cases of a configuration, ``fem_dns.slurm``).
 
     Returns
     -------
@@ -181,12 +178,11 @@ def solve(problem, case: dict, log=print) -> dict:
         linear=linear)
     # every rank runs the same continuation: one progress log, not one per rank
     solver = SteadyStateSolver(system, settings, log if domain.comm.rank == 0 else (lambda *a, **k: None))
-    path = [float(w) for w in options.get("wi_path", [])]
-    path = sorted({w for w in path if 0 < w < Wi} | {Wi}) if path else default_wi_path(Wi)
+    path = wi_path(case)
     # a checkpoint names dofs by coordinate: it resumes on any number of ranks
     key = {"mesh": problem.mesh_path, "beta": beta,
            "dofs": W.dofmap.index_map.size_global * W.dofmap.index_map_bs}
-    records = continuation(solver, path, options.get("checkpoint"), key)
+    records = continuation(solver, path, checkpoint or options.get("checkpoint"), key)
 
     reaction = forces()
     u, p = ufl.split(state)[:2]

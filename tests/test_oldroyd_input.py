@@ -2,6 +2,7 @@
 import pytest
 
 from fem_dns import oldroyd_b
+from fem_dns.case import default_wi_path
 from fem_dns.continuation import continuation
 from fem_dns.errors import DnsError
 
@@ -43,8 +44,8 @@ def test_bad_options_are_named(options, match):
 
 
 def test_default_path_climbs_to_the_requested_wi():
-    assert oldroyd_b.default_wi_path(4.0) == [0.25, 0.5, 1.0, 2.0, 3.0, 4.0]
-    assert oldroyd_b.default_wi_path(0.1) == [0.1]
+    assert default_wi_path(4.0) == [0.25, 0.5, 1.0, 2.0, 3.0, 4.0]
+    assert default_wi_path(0.1) == [0.1]
 
 
 def test_wi_targets_must_increase():
