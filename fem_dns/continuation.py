@@ -222,7 +222,7 @@ def continuation(solver: SteadyStateSolver, targets, checkpoint: str | os.PathLi
     records: list[dict] = []
     last_wi = None
     if checkpoint is not None:
-        restored = _restore(solver, checkpoint, checkpoint_key)
+        restored = _restore(solver, checkpoint, checkpoint_key, targets[-1])
         if restored is not None:
             records, last_wi = restored
             solver.log(f"  resumed from checkpoint at Wi = {last_wi:g}")
@@ -325,13 +325,18 @@ def _read_state(npz, W, values_out) -> bool:
     return True
 
 
-def _restore(solver, stem, key):
+def _restore(solver, stem, key, last_target):
     state = solver.system.state
     comm = state.function_space.mesh.comm
     npz, meta = _paths(stem)
     if not (npz.exists() and meta.exists()):
         return None
     info = json.loads(meta.read_text())
+    if info["last_converged_wi"] > last_target + 1e-12:
+        # resuming would return that Wi's state as the last target's
+        solver.log(f"  checkpoint {meta} is at Wi = {info['last_converged_wi']:g}, beyond the last "
+                   f"requested Wi = {last_target:g}; starting afresh")
+        return None
     values = state.x.array.copy()
     fits = info.get("key", {}) == (key or {}) and _read_state(npz, state.function_space, values)
     if not comm.allreduce(fits, op=MPI.LAND):

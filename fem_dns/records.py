@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 from pathlib import Path
@@ -33,6 +34,58 @@ def case_entry(case: dict) -> dict:
     """The case as its record stores it: the sweep table dropped (the case is one point of it),
     values in the JSON types the record is written with, so that a read record compares equal."""
     return json.loads(json.dumps({k: v for k, v in case.items() if k != "sweep"}, default=json_default))
+
+
+def definition(case: dict) -> dict:
+    """What a case computes: its record's case entry without the file it was read from."""
+    return {k: v for k, v in case_entry(case).items() if k != "source"}
+
+
+def _differences(old, new, prefix="") -> list[str]:
+    """The dotted keys at which two case definitions differ, with both values."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new))
+                for d in _differences(old.get(k), new.get(k), f"{prefix}{k}.")]
+    return [] if old == new else [f"{prefix[:-1]}: {old!r} -> {new!r}"]
+
+
+def check_no_conflicting_records(cases) -> None:
+    """Refuse (before anything is computed or written) cases whose record path holds a record of
+    a different case definition: rerunning a sweep whose tables changed under the same case.name
+    and output.dir would overwrite the earlier results. Two cases of one call with one record
+    path and different definitions are refused alike.
+
+    Raises
+    ------
+    DnsError
+        Naming each such case and the keys that differ (old -> new).
+    """
+    seen, problems = {}, []
+    for case in cases:
+        path, mine = record_path(case), definition(case)
+        if path in seen:
+            if seen[path] != mine:
+                problems.append(f"{case['case']['name']}: two cases of this run write {path} "
+                                f"({'; '.join(_differences(seen[path], mine))})")
+            continue
+        seen[path] = mine
+        if not path.is_file():
+            continue
+        try:
+            old = json.loads(path.read_text()).get("case")
+        except json.JSONDecodeError:
+            continue  # written atomically: only a foreign file fails to parse; run_case replaces it
+        if old is not None:
+            old = {k: v for k, v in old.items() if k != "source"}
+            if old != mine:
+                problems.append(f"{case['case']['name']}: {path} holds a different case "
+                                f"({'; '.join(_differences(old, mine)[:4])})")
+    if problems:
+        raise DnsError("case definitions changed under the same case.name and output.dir, so their "
+                       "earlier records would be overwritten: " + " | ".join(problems[:5])
+                       + (f" | ... ({len(problems)} cases)" if len(problems) > 5 else "")
+                       + ". Give the changed sweep another case.name or output.dir, or remove "
+                       "the old records.")
 
 
 def write_record(path, record: dict) -> None:
@@ -68,15 +121,19 @@ def check_run_csv(path) -> str:
 
 def append_run_csv(path, row: dict) -> None:
     """Append one row to the run CSV (header written with the first row). The file is rewritten
-    through a rename so that a killed run never leaves a torn line."""
+    through a rename so that a killed run never leaves a torn line, under an exclusive lock of
+    ``.<name>.lock`` beside it so that the tasks of a Slurm array that share one run CSV lose no row."""
     path = Path(path)
-    old = check_run_csv(path)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=RUN_COLUMNS, lineterminator="\n")
-    if not old:
-        writer.writeheader()
-    writer.writerow({k: row.get(k, "") for k in RUN_COLUMNS})
-    atomic_write_text(path, old + buf.getvalue())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        old = check_run_csv(path)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=RUN_COLUMNS, lineterminator="\n")
+        if not old:
+            writer.writeheader()
+        writer.writerow({k: row.get(k, "") for k in RUN_COLUMNS})
+        atomic_write_text(path, old + buf.getvalue())
 
 
 def read_run_csv(path) -> list[dict]:

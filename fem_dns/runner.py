@@ -10,6 +10,7 @@ Nothing is written unless the whole case succeeded.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import resource
@@ -19,33 +20,15 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from fem_dns.case import expand_sweep
+from fem_dns.case import build_configuration, expand_sweep
 from fem_dns.errors import DnsError
 from fem_dns.forces import (consistent_sphere_forces, drag_summary, inlet_pressure_force, sphere_forces,
                             superficial_velocity)
 from fem_dns.linear_solvers import LinearSolverSettings, settings_dict
 from fem_dns.problem import load_problem
-from fem_dns.records import (aggregate, append_run_csv, case_entry, check_run_csv, record_path, run_row,
-                             write_record, write_table)
+from fem_dns.records import (aggregate, append_run_csv, case_entry, check_no_conflicting_records, check_run_csv,
+                             record_path, run_row, write_record, write_table)
 from vesuspend.provenance import provenance
-
-
-def _configuration(spec: dict):
-    """A meshes.spheres configuration from a case's [mesh.configuration] table."""
-    from meshes import spheres
-
-    spec = dict(spec)
-    kind = spec.pop("kind")
-    constructors = {"random_periodic": spheres.random_periodic, "duct": spheres.duct, "tube": spheres.tube}
-    try:
-        if kind in spheres.LATTICE_ALIASES:
-            return spheres.lattice(spheres.LATTICE_ALIASES[kind], **spec)
-        if kind not in constructors:
-            raise DnsError(f"mesh.configuration.kind must be one of "
-                           f"{sorted(set(spheres.LATTICE_ALIASES) | set(constructors))}, got {kind!r}")
-        return constructors[kind](**spec)
-    except TypeError as err:
-        raise DnsError(f"mesh.configuration for kind {kind!r}: {err}") from None
 
 
 def prepare_mesh(case: dict, comm) -> tuple[Path, float, bool]:
@@ -58,17 +41,22 @@ def prepare_mesh(case: dict, comm) -> tuple[Path, float, bool]:
     digest = hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
     name = f"{mesh['configuration']['kind']}_{digest}"
     path = Path(mesh["out_dir"]) / f"{name}.msh"
-    reused = path.is_file() and path.with_suffix(".json").is_file()
     t0 = time.perf_counter()
-    error = None
-    if comm.rank == 0 and not reused:
-        from meshes import build_mesh
-        try:
-            build_mesh(_configuration(mesh["configuration"]), mesh["h_sphere"], mesh["h_bulk"],
-                       mesh["out_dir"], name)
-        except ValueError as err:  # ConfigurationError, MeshingError, DnsError
-            error = str(err)
-    error = comm.bcast(error, root=0)
+    reused, error = True, None
+    if comm.rank == 0:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # one builder at a time: the tasks of a Slurm array that share a mesh build it once
+        with open(path.with_name(f".{name}.lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            reused = path.is_file() and path.with_suffix(".json").is_file()
+            if not reused:
+                from meshes import build_mesh
+                try:
+                    build_mesh(build_configuration(mesh["configuration"]), mesh["h_sphere"], mesh["h_bulk"],
+                               mesh["out_dir"], name)
+                except ValueError as err:  # ConfigurationError, MeshingError, DnsError
+                    error = str(err)
+    reused, error = comm.bcast((reused, error), root=0)
     if error:
         raise DnsError(f"building the mesh failed: {error}")
     return path, time.perf_counter() - t0, reused
@@ -110,9 +98,10 @@ def newtonian_result(problem, settings: LinearSolverSettings, U_target=None) -> 
     return {"result": result, "solver": info, "wall_s": wall, "fields": (w, u, p)}
 
 
-def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print) -> dict:
+def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print, checkpoint: str | None = None) -> dict:
     """Run one validated case (see :mod:`fem_dns.case`), write its record and outputs, append
-    to the run CSV; return the record.
+    to the run CSV; return the record. ``checkpoint``: the Oldroyd-B continuation's checkpoint
+    stem, in place of the case's ``[oldroyd_b] checkpoint``.
 
     Raises
     ------
@@ -142,7 +131,7 @@ def run_case(case: dict, comm=MPI.COMM_WORLD, progress=print) -> dict:
         f"{comm.size} rank(s): solving ...", flush=True)
     if fluid["model"] == "oldroyd_b":
         from fem_dns import oldroyd_b
-        result = oldroyd_b.solve(problem, case, log=say)
+        result = oldroyd_b.solve(problem, case, log=say, checkpoint=checkpoint)
         result.pop("fields", None)  # polymer fields: written by fem_dns.viscoelastic_output
         out = {"solver": result.pop("solver"), "wall_s": result.pop("wall_s")}
         fields = None
@@ -215,13 +204,31 @@ def finished_record(case: dict) -> dict | None:
     return record if record.get("case") == case_entry(case) and "result" in record else None
 
 
+def write_tables(cases: list[dict], records: list[dict]) -> None:
+    """Write each distinct ``output.table_csv`` of ``cases`` as the closure table
+    (:func:`fem_dns.records.aggregate`) over the records of the cases that name it."""
+    tables: dict[str, list[dict]] = {}
+    for c, record in zip(cases, records):
+        if c["output"]["table_csv"]:
+            tables.setdefault(c["output"]["table_csv"], []).append(run_row(record))
+    for table_csv, rows in tables.items():
+        write_table(table_csv, aggregate(rows),
+                    comment="fem_dns closure table: <F> (seed Eq. 6) averaged over nc "
+                            "configurations, std_err by seed Eq. 7")
+
+
 def run_cases(cases: list[dict], comm=MPI.COMM_WORLD, progress=print, resume: bool = True) -> list[dict]:
     """Run every case (sweeps expanded); afterwards write each distinct ``output.table_csv`` as
-    the closure table (:func:`fem_dns.records.aggregate`) over the cases of this call that name it.
+    the closure table (:func:`write_tables`) over the cases of this call that name it.
 
     With ``resume`` a case whose record from an earlier run of the identical case exists is not
-    recomputed (a killed sweep restarts where it stopped and gives the same table)."""
+    recomputed (a killed sweep restarts where it stopped and gives the same table). A sweep whose
+    record path holds a record of a different case definition is refused before anything runs
+    (:func:`fem_dns.records.check_no_conflicting_records`).
+    """
     expanded = [c for case in cases for c in expand_sweep(case)]
+    if any(case.get("sweep") for case in cases):
+        check_no_conflicting_records(expanded)
     say = progress if comm.rank == 0 else (lambda *a, **k: None)
     records = []
     for c in expanded:
@@ -230,12 +237,5 @@ def run_cases(cases: list[dict], comm=MPI.COMM_WORLD, progress=print, resume: bo
             say(f"[{c['case']['name']}] done in an earlier run: <F> = {done['result']['F']:.5g} (kept)", flush=True)
         records.append(done if done is not None else run_case(c, comm, progress))
     if comm.rank == 0:
-        tables: dict[str, list[dict]] = {}
-        for c, record in zip(expanded, records):
-            if c["output"]["table_csv"]:
-                tables.setdefault(c["output"]["table_csv"], []).append(run_row(record))
-        for table_csv, rows in tables.items():
-            write_table(table_csv, aggregate(rows),
-                        comment="fem_dns closure table: <F> (seed Eq. 6) averaged over nc "
-                                "configurations, std_err by seed Eq. 7")
+        write_tables(expanded, records)
     return records
