@@ -61,6 +61,25 @@ def test_case_defaults_and_paths(tmp_path):
 
 
 @pytest.mark.unit
+def test_a_sweep_of_tables_varies_their_keys_together(tmp_path):
+    from fem_dns.case import expand_sweep
+    text = ('[case]\nname = "r"\n[mesh]\nh_sphere = 0.3\nh_bulk = 0.6\n[mesh.configuration]\n'
+            'kind = "random_periodic"\nphi = 0.1\nns = 4\nseed = 1\n[drive]\nU = 1.0\n[sweep]\n'
+            '"mesh.configuration" = [{phi = 0.04, ns = 2}, {phi = 0.2, ns = 8}]\n'
+            '"mesh" = [{h_sphere = 0.2, h_bulk = 0.4}]\n')
+    cases = expand_sweep(load_case(_write(tmp_path, text)))
+    assert [c["case"]["name"] for c in cases] == ["r__h_bulk=0.4_h_sphere=0.2_ns=2_phi=0.04",
+                                                  "r__h_bulk=0.4_h_sphere=0.2_ns=8_phi=0.2"]
+    assert [c["mesh"]["configuration"] for c in cases] == [
+        {"kind": "random_periodic", "phi": 0.04, "ns": 2, "seed": 1},
+        {"kind": "random_periodic", "phi": 0.2, "ns": 8, "seed": 1}]
+    assert all(c["mesh"]["h_sphere"] == 0.2 and c["mesh"]["h_bulk"] == 0.4 for c in cases)
+    bad = load_case(_write(tmp_path, text.replace('"mesh" = [', '"mesh.h_sphere" = ['), "bad.toml"))
+    with pytest.raises(DnsError, match=r"sweep.mesh.h_sphere holds tables, but mesh.h_sphere is not a table"):
+        expand_sweep(bad)
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("text, message", [
     (GOOD + "[output]\nfeilds = true\n", r"unknown key\(s\) \['feilds'\] in \[output\]"),
     (GOOD + "[solvers]\nmethod = 'direct'\n", r"unknown table\(s\) \['solvers'\]"),

@@ -110,6 +110,14 @@ def test_killed_run_resumes_from_last_converged_wi(tmp_path):
     reference = continuation(SteadyStateSolver(straight.system, log=quiet), [0.5, 1.0, 2.0])
     assert records[-1]["F"] == pytest.approx(reference[-1]["F"], rel=1e-8)
 
+    # the checkpoint is at Wi = 2 now: a run to Wi = 1 must not take that state for Wi = 1's
+    lower = PoiseuilleChannel(8, beta=0.5, Wi=0.5)
+    messages = []
+    records = continuation(SteadyStateSolver(lower.system, log=messages.append), [0.5, 1.0], stem, key)
+    assert any("beyond the last requested Wi = 1; starting afresh" in m for m in messages)
+    assert [r["Wi"] for r in records] == [0.5, 1.0]
+    assert records[-1]["F"] == pytest.approx(reference[1]["F"], rel=1e-8)
+
 
 @pytest.mark.verification
 def test_unreachable_wi_says_where_continuation_stopped():
