@@ -190,12 +190,13 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
     one configuration: its case names in increasing Wi, each case's checkpoint stem (None for
     Newtonian) and the estimates. Tasks are ordered by resource class (model, h_sphere, h_bulk)."""
     expanded = [c for case in cases for c in expand_sweep(case)]
-    groups: dict[str, list[dict]] = {}
-    for c in expanded:
-        groups.setdefault(_digest(_configuration_key(c)), []).append(c)
+    groups: dict[str, list[int]] = {}
+    for i, c in enumerate(expanded):
+        groups.setdefault(_digest(_configuration_key(c)), []).append(i)
     tasks = []
-    for digest, members in groups.items():
-        members.sort(key=lambda c: c["fluid"]["Wi"])
+    for digest, indices in groups.items():
+        indices.sort(key=lambda i: expanded[i]["fluid"]["Wi"])
+        members = [expanded[i] for i in indices]
         if len({c["fluid"]["Wi"] for c in members}) < len(members):
             raise DnsError(f"{members[0]['case']['name']}: two cases of one configuration at the same "
                            "fluid.Wi (they differ in case.name only): drop one")
@@ -215,7 +216,8 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
         solve_s = unknowns * res.seconds_per_unknown / speedup
         setup_s = STARTUP_SECONDS + unknowns / res.unknowns_per_vertex * MESH_SECONDS_PER_VERTEX
         tasks.append({
-            "cases": [c["case"]["name"] for c in members], "checkpoints": checkpoints, "chained": shared,
+            "cases": [c["case"]["name"] for c in members], "case_indices": indices,
+            "checkpoints": checkpoints, "chained": shared,
             "class": [model, members[0]["mesh"]["h_sphere"], members[0]["mesh"]["h_bulk"]],
             "unknowns": unknowns, "solves": solves, "solve_s": solve_s,
             "time_s": setup_s + solves * solve_s,
@@ -499,7 +501,10 @@ def task_index(index: int | None, manifest: dict) -> int:
         text = os.environ.get("SLURM_ARRAY_TASK_ID")
         if text is None:
             raise DnsError("no task index: give --index or run as a Slurm array task (SLURM_ARRAY_TASK_ID)")
-        index = int(text)
+        try:
+            index = int(text)
+        except ValueError:
+            raise DnsError(f"SLURM_ARRAY_TASK_ID must be an integer, got {text!r}") from None
     if not 0 <= index < len(manifest["tasks"]):
         raise DnsError(f"task index {index} is not in [0, {len(manifest['tasks']) - 1}] of this manifest")
     return index
@@ -520,8 +525,7 @@ def run_task(manifest_path, index: int | None = None, progress=print) -> list[di
                        f"({', '.join(sorted(LAUNCHERS))})")
     manifest = read_manifest(manifest_path)
     task = manifest["tasks"][task_index(index, manifest)]
-    by_name = {c["case"]["name"]: c for c in manifest["cases"]}
-    cases = [by_name[n] for n in task["cases"]]
+    cases = [manifest["cases"][i] for i in task["case_indices"]]
     check_no_conflicting_records(cases)
     say = progress if comm.rank == 0 else (lambda *a, **k: None)
     say(f"task {task['index']}: {len(cases)} case(s), ~{task['unknowns']:,} unknowns (estimate), "
@@ -545,9 +549,9 @@ def gather(manifest_path, say=print) -> int:
     manifest = read_manifest(manifest_path)
     cases = manifest["cases"]
     records = [finished_record(c) for c in cases]
-    missing = {c["case"]["name"] for c, r in zip(cases, records) if r is None}
+    missing = {i for i, r in enumerate(records) if r is None}
     if missing:
-        tasks = [t["index"] for t in manifest["tasks"] if missing & set(t["cases"])]
+        tasks = [t["index"] for t in manifest["tasks"] if missing & set(t["case_indices"])]
         print(f"error: {len(missing)} of {len(cases)} cases have no record yet, in tasks "
               f"{','.join(map(str, tasks))}: resubmit (bash {Path(manifest_path).parent}/submit.sh keeps "
               "the finished ones) and gather again; no table written", file=sys.stderr)
