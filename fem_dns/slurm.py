@@ -149,11 +149,11 @@ def _configuration_fluid_volume(spec: str) -> float:
     return float(build_configuration(json.loads(spec)).V_fluid_exact)
 
 
-def estimate_unknowns(case: dict) -> int:
-    """Unknowns of a case's DNS: unknowns per a^3 of fluid at its h_sphere (:data:`RESOURCES`)
-    times its fluid volume."""
+def estimate_unknowns(case: dict) -> tuple[int, float]:
+    """(unknowns, h_sphere) of a case's DNS before meshing: unknowns per a^3 of fluid at its
+    h_sphere (:data:`RESOURCES`) times its fluid volume."""
     volume, h_sphere = fluid_volume(case)
-    return int(math.ceil(_density(case["fluid"]["model"], h_sphere) * volume))
+    return int(math.ceil(_density(case["fluid"]["model"], h_sphere) * volume)), h_sphere
 
 
 def _solves(cases: list[dict], shared: bool) -> int:
@@ -209,7 +209,7 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
             checkpoints = [stem] * len(members)
         else:
             checkpoints = [f"{stem}_Wi={c['fluid']['Wi']:g}" for c in members]
-        unknowns = estimate_unknowns(members[0])
+        unknowns, h_sphere = estimate_unknowns(members[0])
         res = RESOURCES[model]
         solves = _solves(members, shared)
         speedup = 1.0 if ranks == 1 else ranks * PARALLEL_EFFICIENCY
@@ -218,11 +218,11 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
         tasks.append({
             "cases": [c["case"]["name"] for c in members], "case_indices": indices,
             "checkpoints": checkpoints, "chained": shared,
-            "class": [model, members[0]["mesh"]["h_sphere"], members[0]["mesh"]["h_bulk"]],
+            "class": [model, h_sphere, members[0]["mesh"]["h_bulk"]],
             "unknowns": unknowns, "solves": solves, "solve_s": solve_s,
             "time_s": setup_s + solves * solve_s,
             "memory_bytes": unknowns * res.bytes_per_unknown + (ranks - 1) * RANK_OVERHEAD_BYTES})
-    tasks.sort(key=lambda t: [str(x) for x in t["class"]])
+    tasks.sort(key=lambda t: (t["class"][0], t["class"][1], str(t["class"][2])))
     for index, task in enumerate(tasks):
         task["index"] = index
     return tasks, expanded
