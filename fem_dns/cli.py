@@ -4,7 +4,7 @@
     fem-dns sweep CASE.toml [...]             the same, for cases with a [sweep] table, and the
                                               closure table (output.table_csv) at the end
     fem-dns slurm CASE.toml [...] --partition P --time HH:MM:SS [--ranks N] [--nodes M]
-                  [--mem-per-node GB] [--account A] [--out DIR]
+                  [--mem-per-node GB] [--account A] [--time-margin F] [--out DIR]
                                               the same sweeps as Slurm job arrays, one task per
                                               configuration, and a job that gathers the table
                                               (fem_dns.slurm); prints the resources they request
@@ -50,6 +50,9 @@ def _parser():
     p.add_argument("--launcher", default="srun-pmix",
                    help="how a task starts its ranks: srun-pmix (default, srun --mpi=pmix), srun "
                         "(the cluster's MpiDefault) or mpirun")
+    p.add_argument("--time-margin", type=float, default=1.25,
+                   help="time request over the estimate (default 1.25; more on a shared or slower machine), "
+                        "capped at --time")
     p.add_argument("--out", help="folder of the scripts and manifest (default <output.dir>/slurm_<case.name>)")
     for command, text in (("task", "run one array task of a manifest"),
                           ("gather", "write the closure tables of a manifest from its records")):
@@ -90,7 +93,8 @@ def main(argv=None) -> int:
             from fem_dns.slurm import SlurmOptions, write_slurm
             write_slurm(cases, SlurmOptions(partition=args.partition, time=args.time, ranks=args.ranks,
                                             nodes=args.nodes, mem_per_node_gb=args.mem_per_node,
-                                            account=args.account, launcher=args.launcher), args.out)
+                                            account=args.account, launcher=args.launcher,
+                                            time_margin=args.time_margin), args.out)
             return 0
         from fem_dns.runner import run_cases
         run_cases(cases, progress=progress, resume=not args.fresh)

@@ -1,7 +1,7 @@
 """Sweeps as Slurm job arrays: one array task per configuration, a dependent job for the table.
 
     fem-dns slurm CASE.toml [...] --partition P --time HH:MM:SS [--ranks N] [--nodes M]
-                  [--mem-per-node GB] [--account A] [--out DIR]
+                  [--mem-per-node GB] [--account A] [--time-margin F] [--out DIR]
     fem-dns task MANIFEST [--index I]      one array task (I defaults to SLURM_ARRAY_TASK_ID)
     fem-dns gather MANIFEST                the closure tables (output.table_csv) from the records
 
@@ -287,6 +287,7 @@ class SlurmOptions:
     mem_per_node_gb: float | None = None
     account: str | None = None
     launcher: str = "srun-pmix"
+    time_margin: float = MARGIN
 
     def check(self) -> int:
         """Validate; return the time limit in seconds."""
@@ -299,6 +300,8 @@ class SlurmOptions:
             raise DnsError(f"--nodes must be in [1, --ranks = {self.ranks}], got {self.nodes}")
         if self.mem_per_node_gb is not None and not self.mem_per_node_gb > 0:
             raise DnsError(f"--mem-per-node must be > 0 (GB), got {self.mem_per_node_gb}")
+        if not self.time_margin >= 1:
+            raise DnsError(f"--time-margin must be >= 1 (the time request over the estimate), got {self.time_margin}")
         if self.launcher not in LAUNCHERS:
             raise DnsError(f"--launcher must be one of {sorted(LAUNCHERS)}, got {self.launcher!r}")
         return limit
@@ -306,7 +309,7 @@ class SlurmOptions:
 
 def plan_arrays(tasks: list[dict], options: SlurmOptions, limit_s: int) -> list[dict]:
     """One array per resource class: its task indices and its request (memory per node and time
-    of its largest task, times :data:`MARGIN`; the time capped at the limit).
+    of its largest task, times :data:`MARGIN` and ``--time-margin``; the time capped at the limit).
 
     Raises
     ------
@@ -338,7 +341,7 @@ def plan_arrays(tasks: list[dict], options: SlurmOptions, limit_s: int) -> list[
                            f"(estimated {format_time(longest_solve * MARGIN)} with the margin; an Oldroyd-B solve is one Wi step): "
                            "a task checkpoints only after a converged Wi, so it would never finish; "
                            "use a longer --time or more --ranks")
-        want = slowest["time_s"] * MARGIN
+        want = slowest["time_s"] * options.time_margin
         array.update(index=k, first=array["tasks"][0]["index"], last=array["tasks"][-1]["index"],
                      mem_mb=int(math.ceil(per_node / 2**20)), time_s=min(want, limit_s),
                      submissions=int(math.ceil(want / limit_s)))

@@ -154,6 +154,7 @@ def test_wi_paths_that_do_not_chain_keep_one_checkpoint_per_case(tmp_path, capsy
     (["--partition", "debug"], "--time is required"),
     (["--partition", "debug", "--time", "30 min"], r"--time must be \[D-\]HH:MM:SS"),
     (["--partition", "debug", "--time", "00:30:00", "--nodes", "2"], r"--nodes must be in \[1, --ranks = 1\]"),
+    (["--partition", "debug", "--time", "00:30:00", "--time-margin", "0.5"], r"--time-margin must be >= 1"),
     (["--partition", "debug", "--time", "00:30:00", "--mem-per-node", "0.1"],
      r"--mem-per-node = 0.1 GB is too small for ob__Wi=0.5 \(task 0\): estimated [\d,]+ unknowns"),
 ])
