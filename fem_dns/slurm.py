@@ -219,7 +219,7 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
             "cases": [c["case"]["name"] for c in members], "case_indices": indices,
             "checkpoints": checkpoints, "chained": shared,
             "class": [model, h_sphere, members[0]["mesh"]["h_bulk"]],
-            "unknowns": unknowns, "solves": solves, "solve_s": solve_s,
+            "unknowns": unknowns, "solves": solves, "solve_s": solve_s, "setup_s": setup_s,
             "time_s": setup_s + solves * solve_s,
             "memory_bytes": unknowns * res.bytes_per_unknown + (ranks - 1) * RANK_OVERHEAD_BYTES})
     tasks.sort(key=lambda t: (t["class"][0], t["class"][1], str(t["class"][2])))
@@ -335,12 +335,13 @@ def plan_arrays(tasks: list[dict], options: SlurmOptions, limit_s: int) -> list[
                 f"with the {MARGIN:g}x margin over {options.nodes} node(s); use more --nodes, a larger "
                 f"--mem-per-node or a coarser mesh.h_sphere")
         slowest = max(array["tasks"], key=lambda t: t["time_s"])
-        longest_solve = max(t["solve_s"] for t in array["tasks"])
-        if longest_solve * MARGIN > limit_s:
-            raise DnsError(f"--time = {options.time} is shorter than one solve of {slowest['cases'][0]} "
-                           f"(estimated {format_time(longest_solve * MARGIN)} with the margin; an Oldroyd-B solve is one Wi step): "
-                           "a task checkpoints only after a converged Wi, so it would never finish; "
-                           "use a longer --time or more --ranks")
+        longest = max(array["tasks"], key=lambda t: t["setup_s"] + t["solve_s"])
+        first_step = (longest["setup_s"] + longest["solve_s"]) * MARGIN
+        if first_step > limit_s:
+            raise DnsError(f"--time = {options.time} is shorter than the start and one solve of {longest['cases'][0]} "
+                           f"(estimated {format_time(first_step)} with the margin; an Oldroyd-B solve is one "
+                           "Wi step): a task checkpoints only after a converged Wi, so it would never "
+                           "finish; use a longer --time or more --ranks")
         want = slowest["time_s"] * options.time_margin
         array.update(index=k, first=array["tasks"][0]["index"], last=array["tasks"][-1]["index"],
                      mem_mb=int(math.ceil(per_node / 2**20)), time_s=min(want, limit_s),

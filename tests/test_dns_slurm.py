@@ -173,7 +173,7 @@ def test_a_time_limit_shorter_than_one_wi_step_is_refused(tmp_path, capsys):
     grid = REPO / "fem_dns" / "cases" / "seed_grid_h016.toml"
     out = tmp_path / "slurm"
     assert main(["slurm", str(grid), "--partition", "p", "--time", "00:05:00", "--out", str(out)]) == 2
-    assert "--time = 00:05:00 is shorter than one solve" in capsys.readouterr().err
+    assert "--time = 00:05:00 is shorter than the start and one solve" in capsys.readouterr().err
     assert not out.exists()
 
 
