@@ -60,6 +60,9 @@ class ModelResources:
     seconds_per_unknown : wall time of one solve (Oldroyd-B: one Wi step of the continuation)
         over unknowns, one core
     unknowns_per_vertex : unknowns over mesh vertices (for the meshing time)
+    bytes_per_rank : what each rank holds whatever the mesh (Python, dolfinx, PETSc, the
+        compiled forms): added per rank on top of the unknowns, so that small meshes on many
+        ranks are covered too (at millions of unknowns it is a few per cent)
     source : where the figures were measured
     """
 
@@ -67,6 +70,7 @@ class ModelResources:
     bytes_per_unknown: float
     seconds_per_unknown: float
     unknowns_per_vertex: float
+    bytes_per_rank: float
     source: str
 
 
@@ -83,21 +87,21 @@ RESOURCES = {
         bytes_per_unknown=5554 * 2**20 / 860264,        # 5554 MiB peak at 860k unknowns
         seconds_per_unknown=254.5 / 860264,             # 254.5 s run, 201 s of it the solve
         unknowns_per_vertex=30945 / 1479,               # make demo's simple cubic cell, h 0.15 / 0.4
+        bytes_per_rank=200e6,                           # 213 MiB peak at 8k unknowns; +144-152 MiB a rank
         source="benchmarks/dns_stokes.md: random array phi 0.2, ns 24, h_sphere 0.15-0.4, "
-               "MINRES + BoomerAMG, 1 rank (loaded 2-core VM)"),
+               "MINRES + BoomerAMG, 1 rank (loaded 2-core VM); per rank: its simple cubic rows"),
     "oldroyd_b": ModelResources(
         unknowns_per_fluid_volume=((0.22, 106930 / _V_FLUID_4), (0.3, 65878 / _V_FLUID_4),
                                    (0.4, 47808 / _V_FLUID_4)),
         bytes_per_unknown=1.68e9 / 106930,              # 1.68 GB peak at 107k unknowns (~15.7 kB)
         seconds_per_unknown=1734 / 4 / 106930,          # 1734 s for the 4 Wi steps to Wi 2
         unknowns_per_vertex=36.0,                       # NOTES.md session 5
+        bytes_per_rank=350e6,                           # 11.6k-unknown cell: 338 MiB on 1 rank, 685 on 2
         source="benchmarks/oldroyd_arrays.md, last section: random array phi 0.2, ns 4, "
                "h_sphere 0.22-0.4, fieldsplit FGMRES, 1 rank (NOTES.md session 5; the h 0.22 run "
-               "shared the cores, so its time per unknown is an upper bound)"),
+               "shared the cores, so its time per unknown is an upper bound); per rank: "
+               "benchmarks/slurm_one_node.md, the toy cell on 1 and 2 ranks"),
 }
-#: Peak memory each further MPI rank adds (dns_stokes.md: 1 -> 2 ranks +144 MiB at 268k unknowns,
-#: +152 MiB at 31k).
-RANK_OVERHEAD_BYTES = 150 * 2**20
 #: Wall time on N ranks = one-rank time / (N x efficiency) (oldroyd_arrays.md: 2 ranks 1.69-1.75x;
 #: more ranks were not measured here).
 PARALLEL_EFFICIENCY = 0.85
@@ -221,7 +225,7 @@ def plan_tasks(cases: list[dict], ranks: int = 1) -> tuple[list[dict], list[dict
             "class": [model, h_sphere, members[0]["mesh"]["h_bulk"]],
             "unknowns": unknowns, "solves": solves, "solve_s": solve_s, "setup_s": setup_s,
             "time_s": setup_s + solves * solve_s,
-            "memory_bytes": unknowns * res.bytes_per_unknown + (ranks - 1) * RANK_OVERHEAD_BYTES})
+            "memory_bytes": unknowns * res.bytes_per_unknown + ranks * res.bytes_per_rank})
     tasks.sort(key=lambda t: (t["class"][0], t["class"][1], str(t["class"][2])))
     for index, task in enumerate(tasks):
         task["index"] = index
@@ -326,12 +330,12 @@ def plan_arrays(tasks: list[dict], options: SlurmOptions, limit_s: int) -> list[
     for k, array in enumerate(arrays):
         worst = max(array["tasks"], key=lambda t: t["memory_bytes"])
         per_node = worst["memory_bytes"] * MARGIN / options.nodes
-        cap = options.mem_per_node_gb
+        cap, res = options.mem_per_node_gb, RESOURCES[worst["class"][0]]
         if cap is not None and per_node > cap * 1e9:
             raise DnsError(
                 f"--mem-per-node = {cap:g} GB is too small for {worst['cases'][0]} (task {worst['index']}): "
-                f"estimated {worst['unknowns']:,} unknowns x {RESOURCES[worst['class'][0]].bytes_per_unknown:.3g} "
-                f"B = {_gb(worst['memory_bytes'])} on {options.ranks} rank(s), {_gb(per_node)} per node "
+                f"estimated {worst['unknowns']:,} unknowns x {res.bytes_per_unknown:.3g} B + {options.ranks} "
+                f"rank(s) x {_gb(res.bytes_per_rank)} = {_gb(worst['memory_bytes'])}, {_gb(per_node)} per node "
                 f"with the {MARGIN:g}x margin over {options.nodes} node(s); use more --nodes, a larger "
                 f"--mem-per-node or a coarser mesh.h_sphere")
         slowest = max(array["tasks"], key=lambda t: t["time_s"])

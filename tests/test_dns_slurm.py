@@ -120,7 +120,7 @@ def test_seed_grid_is_one_command_of_150_systems_per_mesh(capsys, tmp_path):
     for task in phi02:
         assert task["unknowns"] == pytest.approx(36 * 36 * 2571, rel=0.03)
         assert task["memory_bytes"] == pytest.approx(
-            task["unknowns"] * RESOURCES["oldroyd_b"].bytes_per_unknown + 31 * 150 * 2**20)
+            task["unknowns"] * RESOURCES["oldroyd_b"].bytes_per_unknown + 32 * RESOURCES["oldroyd_b"].bytes_per_rank)
     out = tmp_path / "grid"
     assert main(["slurm", *(str(REPO / "fem_dns" / "cases" / f"seed_grid_h{h}.toml") for h in ("022", "016")),
                  "--partition", "p", "--time", "2-00:00:00", "--ranks", "32", "--nodes", "2",
