@@ -523,8 +523,6 @@ def run_task(manifest_path, index: int | None = None, progress=print) -> list[di
     Oldroyd-B case resumed from its checkpoint. Returns the records."""
     from mpi4py import MPI
 
-    from fem_dns.runner import finished_record, run_case
-
     comm = MPI.COMM_WORLD
     step_tasks = int(os.environ.get("SLURM_STEP_NUM_TASKS", "1"))
     if step_tasks > 1 and comm.size == 1:
@@ -533,6 +531,7 @@ def run_task(manifest_path, index: int | None = None, progress=print) -> list[di
                        f"({', '.join(sorted(LAUNCHERS))})")
     manifest = read_manifest(manifest_path)
     task = manifest["tasks"][task_index(index, manifest)]
+    from fem_dns.runner import finished_record, run_case
     cases = [manifest["cases"][i] for i in task["case_indices"]]
     check_no_conflicting_records(cases)
     say = progress if comm.rank == 0 else (lambda *a, **k: None)

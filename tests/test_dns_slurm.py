@@ -191,6 +191,22 @@ def test_another_sweep_under_the_same_out_is_refused(tmp_path, capsys):
     assert (out / "manifest.json").read_bytes() == manifest
 
 
+@pytest.mark.unit
+def test_a_task_that_is_not_one_mpi_job_or_not_in_the_manifest_is_refused(tmp_path, capsys, monkeypatch):
+    case = _case_file(tmp_path, OLDROYD_B, tmp_path / "out")
+    assert _slurm(case, tmp_path / "slurm") == 0
+    manifest = str(tmp_path / "slurm" / "manifest.json")
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "1")
+    capsys.readouterr()
+    assert main(["task", manifest]) == 2
+    assert "task index 1 is not in [0, 0] of this manifest" in capsys.readouterr().err
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "0")
+    monkeypatch.setenv("SLURM_STEP_NUM_TASKS", "2")  # srun started 2 processes, each its own MPI job
+    assert main(["task", manifest]) == 2
+    assert "srun started 2 processes that are not one MPI job" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.verification
 def test_array_tasks_and_gather_give_the_plain_sweeps_table(tmp_path, capsys):
     """Two Newtonian configurations: the array tasks (their command from the script, with
