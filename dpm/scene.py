@@ -99,18 +99,14 @@ SCHEMA = {
         "seed": (int, 0, "random seed of the injection positions"),
     },
     "time": {
-        "dt": (float, REQUIRED, "time step of the particles, and of the fluid unless solver.fluid_every > 1, s"),
+        "dt": (float, REQUIRED, "fluid time step, s"),
         "end": (float, REQUIRED, "end time, s"),
     },
     "solver": {
         "method": (str, "auto", "fluid linear solver: auto | direct | fieldsplit | lsc"),
         "rtol": (float, 1e-8, "relative residual of the fluid solve"),
-        "preconditioner_reuse": (int, 10, "fluid solves a fieldsplit or lsc preconditioner is reused "
-                                          "(output.checkpoint_every must be a multiple of it x fluid_every for a "
-                                          "bit-identical resume)"),
-        "fluid_every": (int, 1, "steps between fluid solves, >= 1: the particles move k - 1 steps in the last fluid "
-                                "solution (for a quasi-steady carrier; error against 1 in benchmarks/scenes_speed.md); "
-                                "output.every and output.checkpoint_every must be multiples of it"),
+        "preconditioner_reuse": (int, 10, "steps a fieldsplit or lsc preconditioner is reused (output.checkpoint_every "
+                                          "must be a multiple of it for a bit-identical resume)"),
         "sort_every": (int, 20, "steps between re-sorts of the parcels by cell, >= 1 (10-50 pays, DESIGN.md "
                                 "section 5)"),
     },
@@ -358,18 +354,13 @@ def build(scene: Scene) -> Run:
     if not t["dt"] > 0 or not t["end"] > 0:
         raise SceneError(f"time.dt and time.end must be > 0 s, got {t['dt']}, {t['end']}")
     collisions.prepare(particles, grid, t["dt"])
-    sv, out = scene["solver"], scene["output"]
-    if sv["fluid_every"] < 1 or out["every"] % sv["fluid_every"]:
-        raise SceneError(f"output.every ({out['every']}) must be a multiple of solver.fluid_every "
-                         f"({sv['fluid_every']}, >= 1)")
-    # a resumed run rebuilds the preconditioner at its first fluid solve: that must be a scheduled build
-    if sv["preconditioner_reuse"] < 1 or out["checkpoint_every"] % (sv["preconditioner_reuse"] * sv["fluid_every"]):
-        raise SceneError(f"output.checkpoint_every ({out['checkpoint_every']}) must be a multiple of "
-                         f"solver.preconditioner_reuse x solver.fluid_every ({sv['preconditioner_reuse']} x "
-                         f"{sv['fluid_every']}, both >= 1)")
+    sv = scene["solver"]
+    if sv["preconditioner_reuse"] < 1 or scene["output"]["checkpoint_every"] % sv["preconditioner_reuse"]:
+        raise SceneError(f"output.checkpoint_every ({scene['output']['checkpoint_every']}) must be a multiple of "
+                         f"solver.preconditioner_reuse ({sv['preconditioner_reuse']}, >= 1)")
     solver = SettlingSolver(settling, FluidSolver(problem, method=sv["method"], rtol=sv["rtol"],
                                                   preconditioner_reuse=sv["preconditioner_reuse"]),
-                            sort_every=sv["sort_every"], fluid_every=sv["fluid_every"])
+                            sort_every=sv["sort_every"])
     return Run(scene, solver, solver.initial_state(particles), t["dt"], t["end"])
 
 

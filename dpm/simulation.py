@@ -23,14 +23,6 @@ One step from t to t + dt (positions x at t):
 7. every ``sort_every`` steps the parcels are re-sorted by cell (DESIGN.md section 5: neighbours in
    space become neighbours in memory, which speeds every grid pass 2-3x). Deterministic (a stable
    counting sort at fixed steps) and counted; it changes only the order of round-off.
-
-Fluid sub-cycling (``fluid_every`` = k > 1): where the carrier is quasi-steady (the channel: Re_W
-0.07, viscous time H^2 rho / eta = 3e-4 s against dt = 0.1 s) the fluid is solved only on every k-th
-step, as one backward-Euler step of k dt with the particle terms of that step (so the implicit drag
-is the mean over k dt); on the k - 1 steps between, the particles move in the last fluid solution.
-Steps 1-3 above then run on every step, the solve on steps k, 2k, ...; the drag the particles
-feel on the steps between goes into the deferred balance of step 5, which stays exact. The error
-this costs is measured against k = 1 in benchmarks/scenes_speed.md.
 """
 from __future__ import annotations
 
@@ -95,14 +87,12 @@ class SettlingState:
     deferred_force: list = None
     counters: dict = field(default_factory=lambda: {"initial": 0, "injected": 0, "removed": 0, "eps_floored": 0,
                                                     "sorts": 0})
-    exchanged_momentum: np.ndarray = field(default_factory=lambda: np.zeros(3))  # drag the fluid received, kg m/s
+    exchanged_momentum: np.ndarray = field(default_factory=lambda: np.zeros(3))  # drag to the fluid, kg m/s
     drag_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))        # drag on the particles, kg m/s
-    fluid_lag: float = 0.0   # s the particles have moved since the last fluid solve (fluid sub-cycling)
 
     @property
     def time(self) -> float:
-        """The particles' time, s (the fluid's, plus what they moved since its last solve)."""
-        return self.fluid.time + self.fluid_lag
+        return self.fluid.time
 
 
 class SettlingSolver:
@@ -114,20 +104,14 @@ class SettlingSolver:
     fluid_solver : FluidSolver, optional
     sort_every : int
         Steps between re-sorts of the parcels by cell (>= 1; 10-50 pays, DESIGN.md section 5).
-    fluid_every : int
-        Steps between fluid solves (>= 1; module docstring, "Fluid sub-cycling").
     """
 
-    def __init__(self, problem: SettlingProblem, fluid_solver: FluidSolver | None = None, sort_every: int = 20,
-                 fluid_every: int = 1):
-        for key, value in (("sort_every", sort_every), ("fluid_every", fluid_every)):
-            if not (isinstance(value, (int, np.integer)) and value >= 1):
-                raise SimulationInputError(f"solver.{key} must be an integer >= 1 steps, got {value!r}")
+    def __init__(self, problem: SettlingProblem, fluid_solver: FluidSolver | None = None, sort_every: int = 20):
+        if not (isinstance(sort_every, (int, np.integer)) and sort_every >= 1):
+            raise SimulationInputError(f"solver.sort_every must be an integer >= 1 steps, got {sort_every!r}")
         self.problem = problem
         self.fluid_solver = fluid_solver or FluidSolver(problem.fluid)
         self.sort_every = int(sort_every)
-        self.fluid_every = int(fluid_every)
-        self._last_report = None
 
     def initial_state(self, particles: Particles) -> SettlingState:
         """Quiescent fluid whose porosity is that of ``particles``."""
@@ -142,13 +126,10 @@ class SettlingSolver:
         state.counters["initial_volume"] = float(particles.parcel_volume.sum())
         return state
 
-    def step(self, state: SettlingState, dt: float, solve_fluid: bool | None = None) -> dict:
-        """One step of ``dt`` (s), in place; returns the step's report. The fluid is solved on every
-        ``fluid_every``-th step, or as ``solve_fluid`` says (the last step of a run)."""
+    def step(self, state: SettlingState, dt: float) -> dict:
+        """One step of ``dt`` (s), in place; returns the step's report."""
         p, fp = self.problem, self.problem.fluid
         parts = state.particles
-        if solve_fluid is None:
-            solve_fluid = (state.step + 1) % self.fluid_every == 0
         pg = ParticleGrid(fp, parts.x)
         mass, volume = parts.parcel_mass, parts.parcel_volume
         eps_c, eps_f, floored = pg.porosity(volume, p.eps_min)
@@ -161,35 +142,23 @@ class SettlingSolver:
         inv_tau = drag_coefficient(fp.fluid.zero_shear_viscosity, parts.d, eps_p, F, parts.weight) / mass
         buoyant = np.outer(1.0 - fp.fluid.density / parts.rho, p.gravity)
         solver = self.fluid_solver
-        fluid, coupling = state.fluid, None
-        if solve_fluid:
-            dt_fluid = state.fluid_lag + dt
-            if p.two_way:
-                # the implicit drag of the whole fluid step: the particles' mean response over dt_fluid
-                coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant, dt_fluid)
-                owed = [f * (dt / dt_fluid) for f in state.deferred_force]   # x 1.0, exact, when k = 1
-                fluid, self._last_report = solver.step(state.fluid, dt_fluid, eps_c, eps_f, coupling, owed)
-            else:
-                fluid, self._last_report = solver.step(state.fluid, dt_fluid)
-            state.fluid_lag = 0.0
+        if p.two_way:
+            coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant, dt)
+            fluid, report = solver.step(state.fluid, dt, eps_c, eps_f, coupling, state.deferred_force)
         else:
-            state.fluid_lag += dt
-        report = self._last_report
+            coupling = None
+            fluid, report = solver.step(state.fluid, dt)
         gradient = [solver.pressure_gradient(fluid, c) for c in range(3)]
         forcing = ParticleForcing(pg.at_particles(fluid.velocity), inv_tau,
                                   buoyant - pg.at_particles(gradient) / parts.rho[:, None])
         drag = p.collisions.advance(parts, fp.grid, forcing, dt)
         state.drag_impulse = state.drag_impulse + drag.sum(axis=0) * dt
         if p.two_way:
-            # deferred_force: the impulse the fluid is owed (N s), over dt (N)
-            felt = [np.where(solver.fixed_nodes[c], 0.0, st.deposit(-drag[:, c])) for c, st in enumerate(pg.faces)]
-            if coupling is not None:
-                given = particle_force_on_fluid(coupling, fluid.velocity, gradient, solver.fixed_nodes)
-                state.deferred_force = [f - g * (dt_fluid / dt) for f, g in zip(felt, given)]
-                received = [g + o for g, o in zip(given, owed)]     # the implicit drag and what was owed
-                state.exchanged_momentum = state.exchanged_momentum + np.array([r.sum() for r in received]) * dt_fluid
-            else:
-                state.deferred_force = [d + f for d, f in zip(state.deferred_force, felt)]
+            fixed = solver.fixed_nodes
+            given = particle_force_on_fluid(coupling, fluid.velocity, gradient, fixed)
+            felt = [np.where(fixed[c], 0.0, st.deposit(-drag[:, c])) for c, st in enumerate(pg.faces)]
+            state.deferred_force = [f - g for f, g in zip(felt, given)]
+            state.exchanged_momentum = state.exchanged_momentum + np.array([g.sum() for g in given]) * dt
         state.fluid = fluid
         state.step += 1
         removed = self._remove_outflow(parts)
@@ -199,12 +168,10 @@ class SettlingSolver:
         if state.step % self.sort_every == 0:
             parts.sort_by_cell(fp.grid)
             state.counters["sorts"] += 1
-        return {"step": state.step, "time": state.time, "fluid_solved": bool(solve_fluid),
-                "residual": report.residual if report else float("nan"),
-                "iterations": report.iterations if report else 0, "method": report.method if report else "none",
-                "volume_imbalance": report.volume_imbalance if report else 0.0,
-                "max_divergence": report.max_divergence if report else 0.0, "removed": removed,
-                "injected": injected, "particles": parts.n}
+        return {"step": state.step, "time": fluid.time, "residual": report.residual,
+                "iterations": report.iterations, "method": report.method, "volume_imbalance": report.volume_imbalance,
+                "max_divergence": report.max_divergence, "removed": removed, "injected": injected,
+                "particles": parts.n}
 
     def _shear_rate(self, state, pg):
         from dpm.fluid_polymer import shear_rate
@@ -260,9 +227,8 @@ class Simulation:
         start = time.perf_counter()
         report = {}
         while self.state.step < n_steps:
-            last = self.state.step + 1 == n_steps
-            # a run ends on a fluid solve, so that its fields and bed heights are of its end time
-            report = self.solver.step(self.state, self.dt, solve_fluid=True if last else None)
+            report = self.solver.step(self.state, self.dt)
+            last = self.state.step == n_steps
             for every, handler in self.handlers:
                 if self.state.step % every == 0 or last:
                     handler(self.state, report)
@@ -285,7 +251,7 @@ def save_checkpoint(path, state: SettlingState, problem: SettlingProblem) -> Non
     arrays.update({f"deferred{c}": state.deferred_force[c] for c in range(3)})
     arrays.update({"fluid_p": f.pressure, "fluid_eps": f.porosity, "fluid_time": np.array(f.time),
                    "step": np.array(state.step), "exchanged": state.exchanged_momentum,
-                   "drag_impulse": state.drag_impulse, "fluid_lag": np.array(state.fluid_lag),
+                   "drag_impulse": state.drag_impulse,
                    "counters": np.array([state.counters[k] for k in sorted(state.counters)]),
                    "counter_names": np.array(sorted(state.counters)),
                    "next_id": np.array(state.particles.next_id), "p_epoch": np.array(state.particles.epoch)})
@@ -336,8 +302,7 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
         counters = {str(k): (float(v) if k == "initial_volume" else int(v))
                     for k, v in zip(z["counter_names"], z["counters"])}
         state = SettlingState(fluid, parts, int(z["step"]), [z[f"deferred{c}"] for c in range(3)], counters,
-                              z["exchanged"].copy(), z["drag_impulse"].copy(),
-                              float(z["fluid_lag"]) if "fluid_lag" in z.files else 0.0)
+                              z["exchanged"].copy(), z["drag_impulse"].copy())
         problem.collisions.restore({k[len("collisions_"):]: z[k] for k in z.files if k.startswith("collisions_")})
         if problem.injector is not None:
             problem.injector.restore(z["injector"])

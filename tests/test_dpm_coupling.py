@@ -176,38 +176,6 @@ def test_momentum_exchange_is_exact_and_total_momentum_conserved():
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("fluid_every", [1, 3])
-def test_drag_exchange_is_exact_with_fluid_sub_cycling(fluid_every):
-    """With the fluid solved on every third step only, what the fluid received from the drag plus
-    what it is still owed (the deferred balance) is what the particles lost to drag, to round-off,
-    after any number of steps, solve or not. (The total momentum of the box is not an identity then:
-    between solves the particles feel the pressure gradient of the last solution at their new
-    positions, which the fluid's porosity of that solve does not mirror.)"""
-    solver, state, _ = homogeneous_suspension(0.05, seed=3)
-    solver.fluid_every = fluid_every
-    state.particles.v[:] = np.random.default_rng(4).normal(0, U_STOKES, state.particles.v.shape)
-    dt = 2e-3
-    for step in range(7):
-        report = solver.step(state, dt)
-        assert report["fluid_solved"] == ((step + 1) % fluid_every == 0)
-        owed = np.array([f.sum() for f in state.deferred_force]) * dt
-        np.testing.assert_allclose(state.exchanged_momentum + owed, -state.drag_impulse, rtol=0,
-                                   atol=1e-12 * np.abs(state.drag_impulse).max())
-
-
-@pytest.mark.unit
-def test_sub_cycled_fluid_keeps_hindered_settling_exact():
-    """On the lattice placement the suspension settles at Richardson-Zaki's law whatever the fluid's
-    cadence: the steady state does not depend on how often the fluid is solved (measured error
-    1e-15 for fluid_every 2 and 4)."""
-    for k in (2, 4):
-        solver, state, phi_box = homogeneous_suspension(0.1, placement="lattice")
-        solver.fluid_every = k
-        Simulation(solver, state, 2e-3).run(0.04)
-        assert abs(settling_error(solver, state, phi_box)) < 1e-12
-
-
-@pytest.mark.unit
 def test_closed_box_volume_balance_closes_with_porosity():
     L = 4e-3
     solver = settling_solver(Grid.from_box((0, 0, 0), (L, L, L), (4, 4, 4)), make_drag_model("stokes"))

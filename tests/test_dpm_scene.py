@@ -72,28 +72,6 @@ def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
 
 
 @pytest.mark.unit
-def test_sub_cycled_fluid_resumes_bit_identically_and_solves_on_schedule(tmp_path):
-    # the fluid solved every 5th step, its lsc preconditioner rebuilt every 2nd solve: the split at
-    # step 10 falls on a scheduled build; a run ends on a solve wherever it stops
-    scene = scene_copy(tmp_path, "channel_inflow_short", {"[time]": '[solver]\nmethod = "lsc"\nfluid_every = 5\n'
-                                                                    'preconditioner_reuse = 2\n\n[time]'})
-    straight, split = tmp_path / "straight", tmp_path / "split"
-    assert main(["run", str(scene), "--out", str(straight), "--quiet", "--end", "2.0"]) == 0
-    assert main(["run", str(scene), "--out", str(split), "--quiet", "--end", "1.0"]) == 0
-    assert main(["run", str(scene), "--out", str(split), "--quiet", "--end", "2.0", "--resume"]) == 0
-    with np.load(straight / "fields.npz") as a, np.load(split / "fields.npz") as b:
-        for key in ("porosity", "velocity_u", "velocity_w"):
-            assert a[key].tobytes() == b[key].tobytes()
-    with np.load(straight / "checkpoint.npz") as a, np.load(split / "checkpoint.npz") as b:
-        assert a["p_x"].tobytes() == b["p_x"].tobytes() and int(a["step"]) == int(b["step"]) == 20
-    records = json.loads((straight / "result.json").read_text())["records"]
-    assert [r["fluid_solved"] for r in records] == [True, True]      # output every 10 steps: solve steps
-    assert main(["run", str(scene), "--out", str(tmp_path / "odd"), "--quiet", "--end", "1.2"]) == 0
-    last = json.loads((tmp_path / "odd" / "result.json").read_text())["records"][-1]
-    assert last["step"] == 12 and last["fluid_solved"]
-
-
-@pytest.mark.unit
 @pytest.mark.parametrize("model, state", [("dem_hertz", ("spring", "wall_spring", "x_built")),
                                           ("mppic", ("step",))])
 def test_collision_model_resumes_bit_identically(tmp_path, model, state):
@@ -175,8 +153,6 @@ BAD_SCENES = {
                                            'normal = [0.0, 0.0, 1.0]\n\n[time]',
                                  'placement = "random"': 'placement = "random"\nregion_lower = [0.0, 0.0, 0.0]'},
                                 "inside wall"),
-    # records on steps between fluid solves would report a fluid of an earlier time
-    "output between fluid solves": ({"[time]": "[solver]\nfluid_every = 3\n\n[time]"}, "solver.fluid_every"),
 }
 
 
