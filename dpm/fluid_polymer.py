@@ -16,9 +16,13 @@ explicitly, which cancels at steady state (so steady flows are exactly Oldroyd-B
 polymer force be explicit for any time step. Stresses in Pa, velocities m/s, times s.
 
 Components are stored as (xx, yy, zz, xy, xz, yz).
+
+The stress update runs as one Numba kernel (:func:`_advance_cells`) over the cells and sub-steps: the
+numpy form of the same scheme took 0.5 s of the channel's 1.3 s step (benchmarks/scenes_speed.md).
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -85,64 +89,116 @@ def _packed(t):
     return t[..., rows, cols]
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _minmod(a, b):
-    # the argument nearer zero if both have one sign, else 0: without the products and signs
-    return np.maximum(np.minimum(a, b), 0.0) + np.minimum(np.maximum(a, b), 0.0)
+    """The argument nearer zero if both have one sign, else 0."""
+    return max(min(a, b), 0.0) + min(max(a, b), 0.0)
 
 
-def _along(a, start, stop, axis):
-    """``a[start:stop]`` along ``axis``, a view."""
-    index = [slice(None)] * a.ndim
-    index[axis] = slice(start, stop)
-    return a[tuple(index)]
+@numba.njit(cache=True, error_model="numpy")
+def _neighbour(i, offset, n, periodic, inflow_low, inflow_high):
+    """Index of the cell ``offset`` from cell i along an axis of n cells, and whether it holds the
+    stress (False: a ghost beyond an inflow face, which brings tau = 0). Beyond other bounded faces
+    the ghosts repeat the edge cell (the flux there is zero or upwind)."""
+    j = i + offset
+    if periodic:
+        return j % n, True
+    if j < 0:
+        return 0, not inflow_low
+    if j >= n:
+        return n - 1, not inflow_high
+    return j, True
 
 
-def _advection(problem, state, tau):
-    """u . grad tau (Pa/s) at the cells, limited MUSCL upwind fluxes minus tau div u."""
-    grid = problem.grid
-    shape = grid.shape
-    t = tau.reshape(shape + (6,))
-    out = np.zeros_like(t)
-    div_u = np.zeros(shape)
-    for d, lat in enumerate(problem.face_lattices):
-        kinds = (problem.boundary(d, 0).kind, problem.boundary(d, 1).kind)
+@numba.njit(cache=True, error_model="numpy")
+def _upwind_cells(base, stride, n, periodic, inflow_low, inflow_high, face, upwind_low):
+    """The cells of a face's limited MUSCL value, far, near (the upwind cell) and other (across the
+    face), for the face between cells face - 1 and face along an axis of n cells (the row starts at
+    cell ``base``, cells ``stride`` apart); -1 for a ghost beyond an inflow face (tau = 0 there)."""
+    sign = 1 if upwind_low else -1
+    first = face - 2 if upwind_low else face + 1
+    j0, h0 = _neighbour(first, 0, n, periodic, inflow_low, inflow_high)
+    j1, h1 = _neighbour(first, sign, n, periodic, inflow_low, inflow_high)
+    j2, h2 = _neighbour(first, 2 * sign, n, periodic, inflow_low, inflow_high)
+    return (base + j0 * stride if h0 else -1, base + j1 * stride if h1 else -1, base + j2 * stride if h2 else -1)
 
-        def ghost(kind, edge, inner):  # inflow brings tau = 0; elsewhere the flux is zero or upwind
-            return np.zeros_like(edge) if kind == "inflow" else edge
-        g1 = _ghosted(t, d, grid, kinds, ghost, ghost)
-        g2 = _ghosted(g1, d, grid, kinds, ghost, ghost)     # two ghost layers
-        n = shape[d]
-        u = state.velocity[d].reshape(lat.shape)
-        if grid.periodic[d]:
-            u = np.concatenate([u, np.take(u, [0], axis=d)], axis=d)   # faces 0..n
-        # face k (0..n) lies between ghosted cells k+1 and k+2
-        c_left, c_right = _along(g2, 1, n + 2, d), _along(g2, 2, n + 3, d)
-        left = c_left + 0.5 * _minmod(c_left - _along(g2, 0, n + 1, d), c_right - c_left)
-        right = c_right - 0.5 * _minmod(c_right - c_left, _along(g2, 3, n + 4, d) - c_right)
-        un = u[..., None]
-        flux = un * np.where(un > 0, left, right)
-        h = grid.spacing[d]
-        out += (_along(flux, 1, n + 1, d) - _along(flux, 0, n, d)) / h
-        div_u += (_along(u, 1, n + 1, d) - _along(u, 0, n, d)) / h
-    return (out - t * div_u[..., None]).reshape(-1, 6)
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance_cells(tau, u0, u1, u2, grad, shape, spacing, periodic, inflow, lam, eta_p, h, n_sub):
+    """``n_sub`` sub-steps of ``h`` (s) of the module docstring's update, in place on tau
+    (n_cells, 6) Pa, cells x-major (the grid's order); u_d the face velocities (their lattices,
+    flattened), grad L (n_cells, 3, 3) 1/s; inflow (3, 2) flags of the faces that bring tau = 0.
+    Each face's upwind flux is computed once and given to the cells on both sides."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    strides = np.array([ny * nz, nz, 1])
+    rows = np.array([0, 1, 2, 0, 0, 1])
+    cols = np.array([0, 1, 2, 1, 2, 2])
+    n_cells = tau.shape[0]
+    rate = np.empty((n_cells, 6))      # d tau / dt from advection, Pa/s
+    div_u = np.empty(n_cells)
+    full = np.empty((3, 3))
+    fshape = np.empty(3, np.int64)
+    for _ in range(n_sub):
+        rate[:] = 0.0
+        div_u[:] = 0.0
+        for d in range(3):
+            u = u0 if d == 0 else (u1 if d == 1 else u2)
+            n, stride, inv_h = shape[d], strides[d], 1.0 / spacing[d]
+            fshape[0], fshape[1], fshape[2] = nx, ny, nz
+            if not periodic[d]:
+                fshape[d] += 1
+            for face_index in range(u.shape[0]):
+                fx = face_index // (fshape[1] * fshape[2])
+                fy = face_index // fshape[2] % fshape[1]
+                fz = face_index % fshape[2]
+                f = fx if d == 0 else (fy if d == 1 else fz)
+                base = (fx * ny + fy) * nz + fz - f * stride     # the row's cell 0 (the face's cell index minus f)
+                un = u[face_index]
+                # the cells below (f - 1) and above (f) the face; a periodic face 0 also bounds cell n - 1
+                low = base + (f - 1) * stride if f > 0 else (base + (n - 1) * stride if periodic[d] else -1)
+                high = base + f * stride if f < n else -1
+                far, near, other = _upwind_cells(base, stride, n, periodic[d], inflow[d, 0], inflow[d, 1], f, un > 0)
+                for q in range(6):
+                    t_far = tau[far, q] if far >= 0 else 0.0
+                    t_near = tau[near, q] if near >= 0 else 0.0
+                    t_other = tau[other, q] if other >= 0 else 0.0
+                    flux = un * inv_h * (t_near + 0.5 * _minmod(t_near - t_far, t_other - t_near))
+                    if low >= 0:
+                        rate[low, q] += flux
+                    if high >= 0:
+                        rate[high, q] -= flux
+                if low >= 0:
+                    div_u[low] += un * inv_h
+                if high >= 0:
+                    div_u[high] -= un * inv_h
+        for cell in range(n_cells):
+            for q in range(6):
+                full[rows[q], cols[q]] = tau[cell, q]
+                full[cols[q], rows[q]] = tau[cell, q]
+            for q in range(6):
+                a, b = rows[q], cols[q]
+                stretch = 0.0
+                for m in range(3):
+                    stretch += grad[cell, a, m] * full[m, b] + full[a, m] * grad[cell, b, m]
+                source = eta_p * (grad[cell, a, b] + grad[cell, b, a]) / lam
+                advection = rate[cell, q] - full[a, b] * div_u[cell]
+                tau[cell, q] = (full[a, b] + h * (stretch + source - advection)) / (1.0 + h / lam)
 
 
 def advance_polymer_stress(problem, state, tau, dt: float) -> np.ndarray:
     """tau_p after dt (s) in the velocity of ``state`` (module docstring), (n_cells, 6) Pa."""
-    fluid = problem.fluid
-    lam, eta_p = fluid.relaxation_time, fluid.polymer_viscosity
+    fluid, grid = problem.fluid, problem.grid
     L = cell_velocity_gradient(problem, state)
-    speed = max(np.abs(u).max() / h for u, h in zip(state.velocity, problem.grid.spacing))
+    speed = max(np.abs(u).max() / h for u, h in zip(state.velocity, grid.spacing))
     rate = np.abs(L).max()
     n_sub = max(1, int(np.ceil(max(speed, rate) * dt / 0.4)))
-    h = dt / n_sub
-    source = eta_p * (L + np.swapaxes(L, 1, 2)) / lam
-    for _ in range(n_sub):
-        full = _full(tau)
-        stretch = L @ full + full @ np.swapaxes(L, 1, 2)
-        explicit = full + h * (stretch + source - _full(_advection(problem, state, tau)))
-        tau = _packed(explicit / (1.0 + h / lam))
-    return tau
+    inflow = np.array([[problem.boundary(d, side).kind == "inflow" and not grid.periodic[d] for side in range(2)]
+                       for d in range(3)])
+    out = np.array(tau, dtype=float, order="C")
+    _advance_cells(out, *(np.ascontiguousarray(u, float) for u in state.velocity), np.ascontiguousarray(L),
+                   np.asarray(grid.shape, np.int64), np.asarray(grid.spacing, float), np.asarray(grid.periodic),
+                   inflow, fluid.relaxation_time, fluid.polymer_viscosity, dt / n_sub, n_sub)
+    return out
 
 
 def polymer_force(problem, state, viscous_operator) -> list:

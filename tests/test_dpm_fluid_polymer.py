@@ -50,3 +50,26 @@ def test_polymer_advection_is_bounded_and_moves_at_the_flow_speed():
     assert centre == pytest.approx(0.3 + 0.25 * U, abs=0.5 / n)               # carried by U t
     assert moved[:, 0].sum() == pytest.approx(tau[:, 0].sum(), rel=1e-12)     # conservative
     assert moved[:, 0].max() > 0.9   # limited, not smeared flat by first-order upwinding
+
+
+@pytest.mark.unit
+def test_polymer_advection_is_the_same_across_a_periodic_face():
+    # translation invariance along a periodic axis: advancing a shifted stress field gives the shifted
+    # result, so the cells by the periodic face see the same stencil as any other (the numpy form of
+    # the scheme, before the Numba kernel, gave the limiter the wrong far cell there: 4e-3 off)
+    nx, U = 12, 0.3
+    grid = Grid.from_box((0, 0, 0), (1.2, 0.3, 0.5), (nx, 3, 5), (True, False, False))
+    problem = FluidProblem(grid, FluidProperties(1.0, 0.5, 0.5, 0.7, polymer=True))
+    state = FluidState.at_rest(problem)
+    rng = np.random.default_rng(2)
+    # u_x varies across the section, not along x
+    state.velocity[0][:] = U * (1.0 + 0.3 * rng.random(state.velocity[0].size).reshape(nx, 3, 5).mean(axis=0)[None]
+                                ).repeat(nx, axis=0).reshape(-1)
+    tau = rng.normal(0.0, 1.0, (grid.shape[0] * 3 * 5, 6))
+
+    def roll(t):
+        return np.roll(t.reshape(nx, 3, 5, 6), 4, axis=0).reshape(-1, 6)
+    moved = advance_polymer_stress(problem, state, tau, 0.5)
+    np.testing.assert_allclose(advance_polymer_stress(problem, state, roll(tau), 0.5), roll(moved),
+                               rtol=0, atol=1e-12 * np.abs(moved).max())
+    assert np.abs(moved - tau).max() > 0.1    # and the field did move
