@@ -88,10 +88,16 @@ def run_scene(args) -> int:
     recorder = Recorder(runner, out if output["vtk"] else None)
     started = time.perf_counter()
     timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
+    announced = {key: np.isfinite(state.stop[key]) for key in EVENTS}
 
     def progress(step, n_steps, state, report):
         if step == first_step + 1:
             timed.update(step=step, time=time.perf_counter())
+        for key, text in EVENTS.items():
+            if not announced[key] and np.isfinite(state.stop[key]):
+                announced[key] = True
+                if not args.quiet:
+                    print(f"t = {state.stop[key]:.4g} s: {text(runner.stop, state)}", file=sys.stderr, flush=True)
         if args.quiet or not (step % output["every"] == 0 or step == n_steps):
             return
         now = time.perf_counter()
@@ -105,12 +111,20 @@ def run_scene(args) -> int:
 
     first_step = state.step
     sim = Simulation(runner.solver, state, runner.dt, handlers=[(output["every"], recorder)],
-                     checkpoint=(output["checkpoint_every"], checkpoint), progress=progress)
+                     checkpoint=(output["checkpoint_every"], checkpoint), progress=progress, stop=runner.stop)
     sim.run(end)
     written = recorder.write(out, state, sim.wall_time, end, output["figures"])
     for label, path in written.items():
         print(f"{label}: {path}")
     return 0
+
+
+#: what the console says when the flow stops and when the bed comes to rest
+EVENTS = {"flow_stop_time": lambda stop, state: "inflow stopped" + (
+              f" (steady: h at x = {stop.station:.4g} m within {stop.tolerance * 1e3:.3g} mm over {stop.window:.4g} s)"
+              if stop.flow_stop == "steady" else ""),
+          "rest_time": lambda stop, state: f"at rest ({stop.rest_measure.replace('_', ' ')} below "
+                                           f"{stop.rest_speed:.3g} m/s), the run ends"}
 
 
 class Recorder:
@@ -130,25 +144,38 @@ class Recorder:
             self.vtk(state)
 
         v = state.particles.v
-        self.records.append({**report, **particle_counts(state),
-                             "mean_particle_velocity": v.mean(axis=0).tolist() if len(v) else [0.0, 0.0, 0.0],
-                             "exchanged_momentum": state.exchanged_momentum.tolist(),
-                             "drag_impulse": state.drag_impulse.tolist(),
-                             "eps_floored": state.counters["eps_floored"]})
+        record = {**report, **particle_counts(state),
+                  "mean_particle_velocity": v.mean(axis=0).tolist() if len(v) else [0.0, 0.0, 0.0],
+                  "exchanged_momentum": state.exchanged_momentum.tolist(),
+                  "drag_impulse": state.drag_impulse.tolist(),
+                  "eps_floored": state.counters["eps_floored"]}
+        if self.runner.scene.has("annulus"):
+            bed = self.annulus_bed(state)
+            record.update(annulus_bed_height_m=bed["height_m"], annulus_bed_packing=bed["packing"])
+        self.records.append(record)
+
+    def annulus_bed(self, state) -> dict:
+        """:func:`dpm.diagnostics.annulus_bed` of the state's particles over the box's length along the axis."""
+        from dpm.diagnostics import annulus_bed
+
+        an, grid = self.runner.scene["annulus"], self.runner.solver.problem.fluid.grid
+        parts = state.particles
+        length = float(grid.upper[an["axis"]] - grid.origin[an["axis"]])
+        return annulus_bed(parts.x, parts.radius, parts.parcel_volume, an, length)
 
     def write(self, out: Path, state, wall_time: float, end: float, figures: bool) -> dict:
         from dpm.diagnostics import bed_height_profile, particle_counts, porosity_xz
+        from dpm.scene import bed_window, flowing_level
         from dpm.simulation import atomic_savez
 
         run, problem = self.runner, self.runner.solver.problem
         grid = problem.fluid.grid
-        window = run.scene["output"]["bed_window"] or float(grid.upper[2] - grid.origin[2])
-        injection = run.scene.values.get("injection")
-        # the suspension's porosity: injected, or that of the initial particles spread over the box
-        box = float(np.prod(grid.upper - np.asarray(grid.origin)))
-        phi_i = injection["volume_fraction"] if injection else state.counters["initial_volume"] / box
-        flowing_level = 1.0 - phi_i
-        x, h = bed_height_profile(grid, state.fluid.porosity, flowing_level, window)
+        window = bed_window(run.scene, grid)
+        flowing = flowing_level(run.scene, grid, state.counters["initial_volume"])
+        # h of the flowing bed at the flow stop, h0 of the collapsed bed at the end (at rest)
+        x, h = bed_height_profile(grid, state.fluid.porosity, flowing, window)
+        if state.flow_stopped:
+            h = np.asarray(state.stop["h_at_stop"])
         _, h0 = bed_height_profile(grid, state.fluid.porosity, 0.5, window)
         fields = out / "fields.npz"
         atomic_savez(fields, porosity=state.fluid.porosity.reshape(grid.shape),
@@ -156,22 +183,59 @@ class Recorder:
                      x_centres=grid.cell_centres(0), z_centres=grid.cell_centres(2), bed_x=x, h=h, h0=h0,
                      **{f"velocity_{c}": u for c, u in zip("uvw", state.fluid.velocity_on_grid(problem.fluid))})
         result = provenance(scene=run.scene.values, scene_file=str(run.scene.path), end_time_s=end,
+                            final_time_s=state.time,
                             steps=state.step, dt_s=run.dt, wall_time_s=wall_time,
                             particle_counts=particle_counts(state), drag=problem.drag.report(),
                             fluid_solver={"method": run.solver.fluid_solver.method,
                                           "rtol": run.solver.fluid_solver.rtol},
                             particle_sort={"every_steps": run.solver.sort_every, "sorts": state.counters["sorts"]},
-                            bed={"x_m": x, "h_m": h, "h0_m": h0, "flowing_level": flowing_level,
-                                 "window_m": window}, records=self.records)
+                            bed={"x_m": x, "h_m": h, "h0_m": h0, "flowing_level": flowing, "window_m": window,
+                                 "h_time_s": state.stop["flow_stop_time"] if state.flow_stopped else state.time,
+                                 "h0_time_s": state.time},
+                            stop=stop_report(run, state), records=self.records)
+        annulus = self.annulus_bed(state) if run.scene.has("annulus") else None
+        if annulus is not None:
+            result["annulus_bed"] = {**annulus, "time_s": state.time}
         written = {"result": out / "result.json", "fields": fields}
         if figures:
-            written.update(plot(out, grid, state, x, h, h0, flowing_level))
+            written.update(plot(out, grid, state, x, h, h0, flowing, annulus))
         atomic_write_json(written["result"], result)
         return written
 
 
-def plot(out: Path, grid, state, x, h, h0, flowing_level) -> dict:
-    """eps_f(x, z) map and the bed heights h(x), h0(x)."""
+def stop_report(run, state):
+    """The flow stop and the steady and rest criteria of a run: their settings, the times they were
+    met (None: not met by the end) and their history at the output cadence; None without [stop]."""
+    from dpm.stopping import rest_measures
+
+    stop, record = run.stop, state.stop
+    if stop is None:
+        return None
+
+    def met(key):
+        return None if np.isnan(record[key]) else record[key]
+    final = rest_measures(state.particles.v, stop.gravity)
+    report = {"flow_stop": stop.flow_stop, "flow_stop_time_s": met("flow_stop_time"),
+              "ended_by": "rest criterion" if met("rest_time") is not None else "end time",
+              "final_max_speed_m_s": final["max_speed"], "final_mean_settling_m_s": final["mean_settling"],
+              "history": {"time_s": record["times"], "h_station_m": record["h_station"],
+                          "max_speed_m_s": record["max_speed"], "mean_settling_m_s": record["mean_settling"]}}
+    if stop.steady:
+        report["steady"] = {"station_m": stop.station, "tolerance_m": stop.tolerance, "window_s": stop.window,
+                            "level": stop.level, "met": met("steady_time") is not None,
+                            "met_time_s": met("steady_time")}
+    if stop.rest_speed is not None:
+        report["rest"] = {"measure": stop.rest_measure, "speed_fraction": run.scene["stop"]["rest_speed_fraction"],
+                          "u_stokes_m_s": stop.rest_speed / run.scene["stop"]["rest_speed_fraction"],
+                          "threshold_m_s": stop.rest_speed, "window_s": stop.rest_window, "after_s": stop.rest_after,
+                          "met": met("rest_time") is not None, "met_time_s": met("rest_time")}
+    return report
+
+
+def plot(out: Path, grid, state, x, h, h0, flowing_level, annulus=None) -> dict:
+    """eps_f(x, z) map, and the bed: h (at the flow stop) and h0 (at the end) along x with h at the
+    steady station against time when the scene has a [stop] section, or the annulus's solid
+    fraction profile with its bed height."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -188,10 +252,31 @@ def plot(out: Path, grid, state, x, h, h0, flowing_level) -> dict:
     fig.tight_layout()
     paths = {"porosity figure": out / "porosity_xz.png", "bed height figure": out / "bed_height.png"}
     _save(fig, paths["porosity figure"])
-    fig, ax = plt.subplots(figsize=(6, 3))
-    ax.plot(x, np.asarray(h) * 1e3, label=f"h (eps_bar = {flowing_level:.3f})")
-    ax.plot(x, np.asarray(h0) * 1e3, "--", label="h0 (eps_bar = 0.5)")
-    ax.set_xlabel("x (m)"); ax.set_ylabel("bed height (mm)"); ax.legend()
+    record = state.stop
+    if annulus is not None:
+        fig, ax = plt.subplots(figsize=(4, 4))
+        ax.plot(annulus["profile"], np.asarray(annulus["z_m"]) * 1e3)
+        ax.axhline(annulus["height_m"] * 1e3, ls="--", color="k",
+                   label=f"bed {annulus['height_m'] * 1e3:.2f} mm, packing {annulus['packing']:.3f}")
+        ax.set_xlabel(f"solid fraction (|y| < {annulus['band_m'] * 1e3:.3g} mm)")
+        ax.set_ylabel("height above the outer wall's bottom (mm)"); ax.legend()
+    else:
+        with_history = bool(record["h_station"])
+        fig, axes = plt.subplots(1, 2 if with_history else 1, figsize=(11 if with_history else 6, 3), squeeze=False)
+        ax = axes[0, 0]
+        stopped = np.isfinite(record["flow_stop_time"])
+        ax.plot(x, np.asarray(h) * 1e3, label=f"h (eps_bar = {flowing_level:.3f})"
+                + (f", flow stop t = {record['flow_stop_time']:.4g} s" if stopped else ""))
+        ax.plot(x, np.asarray(h0) * 1e3, "--", label=f"h0 (eps_bar = 0.5), t = {state.time:.4g} s")
+        ax.set_xlabel("x (m)"); ax.set_ylabel("bed height (mm)"); ax.legend()
+        if with_history:
+            ax = axes[0, 1]
+            ax.plot(record["times"], np.asarray(record["h_station"]) * 1e3, ".-", label="h at the steady station")
+            for key, style, label in (("steady_time", ":", "steady"), ("flow_stop_time", "--", "flow stop"),
+                                      ("rest_time", "-.", "at rest")):
+                if np.isfinite(record[key]):
+                    ax.axvline(record[key], ls=style, color="k", label=label)
+            ax.set_xlabel("t (s)"); ax.set_ylabel("h (mm)"); ax.legend()
     fig.tight_layout()
     _save(fig, paths["bed height figure"])
     plt.close("all")

@@ -30,7 +30,7 @@ when eps and the boundary fluxes are consistent).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -512,6 +512,15 @@ class FluidSolver:
         div[ops.pinned] = 0.0
         report = SolveReport(residual, iterations, method, system.size, imbalance, float(np.max(np.abs(div))))
         return new, report
+
+    def stop_inflow(self) -> None:
+        """Set every inflow face's flow rate to zero (a flow stop, :mod:`dpm.simulation`). The faces
+        stay prescribed (no slip), so only the prescribed values change, not the matrix."""
+        p, ops = self.problem, self._operators
+        p.boundaries = {name: replace(bc, flow_rate=0.0) if bc.kind == "inflow" else bc
+                        for name, bc in p.boundaries.items()}
+        for c, lat in enumerate(p.face_lattices):
+            ops.fixed_value[c] = np.where(ops.fixed[c], _prescribed_velocity(p, lat)[1], 0.0)
 
     @property
     def fixed_nodes(self):

@@ -26,6 +26,7 @@ import numpy as np
 
 REQUIRED = object()
 VEC3, INT3, BOOL3 = "float[3]", "int[3]", "bool[3]"
+TIME_OR_STEADY = 'float|"steady"'
 
 
 class SceneError(ValueError):
@@ -118,9 +119,29 @@ SCHEMA = {
         "vtk": (bool, False, "write particles (.vtp) and grid fields (.vtr) for ParaView at every output step, "
                              "with .pvd time series (dpm.vtk)"),
     },
+    "stop": {
+        "flow_stop": (TIME_OR_STEADY, None, "when the inflow stops: a time, s, or \"steady\" (when the steady "
+                                            "criterion is met); unset: never. Afterwards every inflow face carries "
+                                            "zero flow and nothing is injected; the outflow stays open"),
+        "steady_station": (float, None, "x of the steady criterion's h, m (default: 0.67 of the box length from "
+                                        "x-, the seed's x = 0.67 m); at least output.bed_window / 2 from the ends"),
+        "steady_tolerance": (float, None, "steady criterion: largest change (max - min) of h at the station over "
+                                          "steady_window, m (default: half a cell height)"),
+        "steady_window": (float, None, "steady criterion: time over which h must stay within steady_tolerance, "
+                                       "s (default: 20 output intervals, 20 output.every time.dt)"),
+        "rest_speed_fraction": (float, None, "rest criterion: the particle speed of rest_measure below this fraction of "
+                                             "U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0), in (0, 1); the run "
+                                             "ends when it is met (time.end stays the cap); unset: no criterion"),
+        "rest_measure": (str, "max_speed", "the speed the rest criterion bounds: max_speed (largest |v|; DEM) | "
+                                           "mean_settling (mean velocity along gravity; MPPIC and collision-free "
+                                           "beds, whose parcel speeds keep a floor ~U_Stokes, dpm.stopping)"),
+        "rest_window": (float, 0.0, "time over which the rest criterion must hold at every output record, s "
+                                    "(0: one record)"),
+        "rest_after": (float, 0.0, "earliest time the rest criterion is checked, s (never before the flow stop)"),
+    },
 }
 FREE_SECTIONS = ("boundaries", "walls")
-OPTIONAL_SECTIONS = ("annulus", "injection", "boundaries", "walls", "particles")
+OPTIONAL_SECTIONS = ("annulus", "injection", "boundaries", "walls", "particles", "stop")
 
 
 @dataclass
@@ -187,6 +208,10 @@ def _checked(section, key, spec, value):
         raise SceneError(f"missing value {name} ({spec[2]})")
     if value is None:
         return None
+    if kind == TIME_OR_STEADY:
+        if value == "steady":
+            return value
+        kind = float
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise SceneError(f"{name} must be a number ({spec[2]}), got {value!r}")
@@ -290,6 +315,7 @@ class Run:
     state: object
     dt: float
     end: float
+    stop: object = None             # dpm.stopping.StopCriteria, or None without a [stop] section
 
 
 def build(scene: Scene) -> Run:
@@ -361,7 +387,94 @@ def build(scene: Scene) -> Run:
     solver = SettlingSolver(settling, FluidSolver(problem, method=sv["method"], rtol=sv["rtol"],
                                                   preconditioner_reuse=sv["preconditioner_reuse"]),
                             sort_every=sv["sort_every"])
-    return Run(scene, solver, solver.initial_state(particles), t["dt"], t["end"])
+    stop = stop_criteria(scene, grid, boundaries, particles)
+    return Run(scene, solver, solver.initial_state(particles), t["dt"], t["end"], stop)
+
+
+def bed_window(scene: Scene, grid) -> float:
+    """The Eq. 20 window (m): output.bed_window, or the box height where that is 0."""
+    return scene["output"]["bed_window"] or float(grid.upper[2] - grid.origin[2])
+
+
+def flowing_level(scene: Scene, grid, initial_volume: float) -> float:
+    """eps_bar level of the flowing bed height h: 1 - phi_i, with phi_i injected or that of the
+    initial particles (volume ``initial_volume``, m^3) spread over the box."""
+    injection = scene.values.get("injection")
+    box = float(np.prod(grid.upper - np.asarray(grid.origin)))
+    return 1.0 - (injection["volume_fraction"] if injection else initial_volume / box)
+
+
+def stokes_velocity(scene: Scene) -> float:
+    """U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0) of the scene's particles, m/s."""
+    pa, fl = scene["particles"], scene["fluid"]
+    g = float(np.linalg.norm(scene["physics"]["gravity"]))
+    return (pa["density"] - fl["density"]) * g * pa["diameter"] ** 2 / (18 * fl["viscosity"])
+
+
+def stop_criteria(scene: Scene, grid, boundaries, particles):
+    """The :class:`dpm.stopping.StopCriteria` of ``[stop]`` (None without it), every key checked
+    against what it could ever meet."""
+    from dpm.stopping import StopCriteria
+
+    if not scene.has("stop"):
+        return None
+    st, t, out = scene["stop"], scene["time"], scene["output"]
+    end, dt, every = t["end"], t["dt"], out["every"]
+    inflow = [f for f, b in boundaries.items() if b.kind == "inflow" and b.flow_rate > 0]
+    flow_stop = st["flow_stop"]
+    if flow_stop is not None and not inflow:
+        raise SceneError(f"stop.flow_stop = {flow_stop!r} needs an inflow face with flow_rate > 0 in [boundaries]: "
+                         f"this scene has no inflow to stop")
+    if isinstance(flow_stop, float) and not 0 < flow_stop < end:
+        raise SceneError(f"stop.flow_stop = {flow_stop} s must lie in (0, time.end = {end}) s: the flow would "
+                         f"never stop before the run ends")
+    steady_keys = [k for k in ("steady_station", "steady_tolerance", "steady_window") if st[k] is not None]
+    if steady_keys and not inflow:
+        raise SceneError(f"stop.{steady_keys[0]}: a steady criterion needs an inflow face with flow_rate > 0 in "
+                         f"[boundaries]; this scene has no inflow")
+    window = bed_window(scene, grid)
+    lower, upper = float(grid.origin[0]), float(grid.upper[0])
+    station = lower + 0.67 * (upper - lower) if st["steady_station"] is None else st["steady_station"]
+    tolerance = 0.5 * grid.spacing[2] if st["steady_tolerance"] is None else st["steady_tolerance"]
+    steady_window = 20 * every * dt if st["steady_window"] is None else st["steady_window"]
+    if inflow:
+        if not lower + window / 2 <= station <= upper - window / 2:
+            raise SceneError(f"stop.steady_station = {station} m must lie in [{lower + window / 2}, "
+                             f"{upper - window / 2}] m: inside the box, at least output.bed_window / 2 = "
+                             f"{window / 2} m from its ends")
+        if not tolerance > 0:
+            raise SceneError(f"stop.steady_tolerance must be > 0 m, got {tolerance}")
+        if not every * dt <= steady_window < end:
+            raise SceneError(f"stop.steady_window = {steady_window} s must lie in [{every * dt}, {end}) s: at least "
+                             f"one output interval (output.every time.dt) and shorter than time.end")
+    rest_speed, fraction = None, st["rest_speed_fraction"]
+    if fraction is not None:
+        if not 0 < fraction < 1:
+            raise SceneError(f"stop.rest_speed_fraction = {fraction} can never be met as a rest criterion: it must "
+                             f"lie in (0, 1) (of U_Stokes)")
+        if inflow and flow_stop is None:
+            raise SceneError(f"stop.rest_speed_fraction: the inflow through {inflow[0]} never stops (stop.flow_stop "
+                             f"unset), so the bed never comes to rest; set stop.flow_stop")
+        if not scene.has("particles"):
+            raise SceneError("stop.rest_speed_fraction needs [particles] (diameter, density) for U_Stokes")
+        u_stokes = stokes_velocity(scene)
+        if not u_stokes > 0:
+            raise SceneError(f"stop.rest_speed_fraction: the particles do not settle (U_Stokes = {u_stokes} m/s); "
+                             f"particles.density must exceed fluid.density")
+        rest_speed = fraction * u_stokes
+        if st["rest_measure"] not in ("max_speed", "mean_settling"):
+            raise SceneError(f"stop.rest_measure must be max_speed or mean_settling, got {st['rest_measure']!r}")
+        for key in ("rest_window", "rest_after"):
+            if st[key] < 0:
+                raise SceneError(f"stop.{key} must be >= 0 s, got {st[key]}")
+        earliest = max(st["rest_after"], flow_stop if isinstance(flow_stop, float) else 0.0) + st["rest_window"]
+        if not earliest < end:
+            raise SceneError(f"stop.rest_after / rest_window: the rest criterion could first be met at {earliest} s, "
+                             f"not before time.end = {end} s")
+    level = flowing_level(scene, grid, float(particles.parcel_volume.sum()))
+    return StopCriteria(grid, dt, every, flow_stop, bool(inflow), station, tolerance, steady_window, level, window,
+                        rest_speed, st["rest_window"], st["rest_after"], st["rest_measure"],
+                        tuple(scene["physics"]["gravity"]))
 
 
 #: Resident bytes per parcel and per grid cell, upper bounds from the peak RSS of scenes run

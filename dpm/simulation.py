@@ -19,13 +19,15 @@ One step from t to t + dt (positions x at t):
 5. the difference between the drag the particles actually felt (collisions and sub-steps change it)
    and the drag the fluid was given is passed to the fluid in the next step, so the exchange
    balances to round-off over the run;
-6. outlet removal and inlet injection, both counted;
+6. outlet removal and inlet injection, both counted (no injection once the flow has stopped,
+   :mod:`dpm.stopping`);
 7. every ``sort_every`` steps the parcels are re-sorted by cell (DESIGN.md section 5: neighbours in
    space become neighbours in memory, which speeds every grid pass 2-3x). Deterministic (a stable
    counting sort at fixed steps) and counted; it changes only the order of round-off.
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,7 @@ from dpm.coupling import ParticleGrid, drag_coefficient, implicit_coupling, part
 from dpm.drag import DragModel, weissenberg
 from dpm.fluid import FluidProblem, FluidSolver, FluidState
 from dpm.particles import FLAG_LEFT_DOMAIN, Particles
+from dpm.stopping import StopCriteria, new_stop_record
 
 
 class SimulationInputError(ValueError):
@@ -79,7 +82,8 @@ class SettlingProblem:
 
 @dataclass
 class SettlingState:
-    """Everything that evolves: fluid, particles, the deferred drag balance, the counters."""
+    """Everything that evolves: fluid, particles, the deferred drag balance, the counters, and the
+    record of the flow stop and the steady and rest criteria (:func:`dpm.stopping.new_stop_record`)."""
 
     fluid: FluidState
     particles: Particles
@@ -89,10 +93,15 @@ class SettlingState:
                                                     "sorts": 0})
     exchanged_momentum: np.ndarray = field(default_factory=lambda: np.zeros(3))  # drag to the fluid, kg m/s
     drag_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))        # drag on the particles, kg m/s
+    stop: dict = field(default_factory=new_stop_record)
 
     @property
     def time(self) -> float:
         return self.fluid.time
+
+    @property
+    def flow_stopped(self) -> bool:
+        return bool(np.isfinite(self.stop["flow_stop_time"]))
 
 
 class SettlingSolver:
@@ -112,6 +121,7 @@ class SettlingSolver:
         self.problem = problem
         self.fluid_solver = fluid_solver or FluidSolver(problem.fluid)
         self.sort_every = int(sort_every)
+        self._inflow_stopped = False
 
     def initial_state(self, particles: Particles) -> SettlingState:
         """Quiescent fluid whose porosity is that of ``particles``."""
@@ -129,6 +139,9 @@ class SettlingSolver:
     def step(self, state: SettlingState, dt: float) -> dict:
         """One step of ``dt`` (s), in place; returns the step's report."""
         p, fp = self.problem, self.problem.fluid
+        if state.flow_stopped and not self._inflow_stopped:     # follows the state, also on a resume
+            self.fluid_solver.stop_inflow()
+            self._inflow_stopped = True
         parts = state.particles
         pg = ParticleGrid(fp, parts.x)
         mass, volume = parts.parcel_mass, parts.parcel_volume
@@ -162,7 +175,7 @@ class SettlingSolver:
         state.fluid = fluid
         state.step += 1
         removed = self._remove_outflow(parts)
-        injected = p.injector.inject(parts, dt) if p.injector is not None else 0
+        injected = p.injector.inject(parts, dt) if p.injector is not None and not state.flow_stopped else 0
         state.counters["removed"] += removed
         state.counters["injected"] += injected
         if state.step % self.sort_every == 0:
@@ -208,27 +221,31 @@ class Simulation:
         Write a checkpoint every ``every`` steps (atomically).
     progress : callable or None
         ``progress(step, n_steps, state, report)`` after every step.
+    stop : StopCriteria or None
+        The flow stop and the steady and rest criteria; the run ends early once at rest.
     """
 
     def __init__(self, solver: SettlingSolver, state: SettlingState, dt: float, handlers=(), checkpoint=None,
-                 progress=None):
+                 progress=None, stop: StopCriteria | None = None):
         if not dt > 0:
             raise SimulationInputError(f"time.dt must be > 0 s, got {dt}")
         self.solver, self.state, self.dt = solver, state, dt
         self.handlers = list(handlers)
         self.checkpoint = checkpoint
         self.progress = progress
+        self.stop = stop
         self.wall_time = 0.0
 
     def run(self, t_end: float) -> SettlingState:
         """Advance to ``t_end`` (s) in steps of dt (the last step ends exactly at the nearest
-        multiple of dt)."""
+        multiple of dt), or until the rest criterion of ``stop`` is met."""
         n_steps = int(round(t_end / self.dt))
         start = time.perf_counter()
         report = {}
         while self.state.step < n_steps:
             report = self.solver.step(self.state, self.dt)
-            last = self.state.step == n_steps
+            at_rest = self.stop is not None and self.stop.after_step(self.state)
+            last = at_rest or self.state.step == n_steps
             for every, handler in self.handlers:
                 if self.state.step % every == 0 or last:
                     handler(self.state, report)
@@ -236,6 +253,8 @@ class Simulation:
                 save_checkpoint(self.checkpoint[1], self.state, self.solver.problem)
             if self.progress is not None:
                 self.progress(self.state.step, n_steps, self.state, report)
+            if at_rest:
+                break
         self.wall_time += time.perf_counter() - start
         return self.state
 
@@ -254,7 +273,8 @@ def save_checkpoint(path, state: SettlingState, problem: SettlingProblem) -> Non
                    "drag_impulse": state.drag_impulse,
                    "counters": np.array([state.counters[k] for k in sorted(state.counters)]),
                    "counter_names": np.array(sorted(state.counters)),
-                   "next_id": np.array(state.particles.next_id), "p_epoch": np.array(state.particles.epoch)})
+                   "next_id": np.array(state.particles.next_id), "p_epoch": np.array(state.particles.epoch),
+                   "stop": np.array(json.dumps(state.stop))})
     if f.polymer_stress is not None:
         arrays["fluid_tau"] = f.polymer_stress
     arrays.update({f"p_{name}": getattr(state.particles, name) for name in _PARTICLE_ARRAYS})
@@ -301,8 +321,11 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
         parts.next_id, parts.epoch = int(z["next_id"]), int(z["p_epoch"])
         counters = {str(k): (float(v) if k == "initial_volume" else int(v))
                     for k, v in zip(z["counter_names"], z["counters"])}
+        # a checkpoint from before the flow stop existed holds no stop record: nothing stopped yet,
+        # and the criteria's history starts again at the resume
+        stop = json.loads(str(z["stop"])) if "stop" in z.files else new_stop_record()
         state = SettlingState(fluid, parts, int(z["step"]), [z[f"deferred{c}"] for c in range(3)], counters,
-                              z["exchanged"].copy(), z["drag_impulse"].copy())
+                              z["exchanged"].copy(), z["drag_impulse"].copy(), stop)
         problem.collisions.restore({k[len("collisions_"):]: z[k] for k in z.files if k.startswith("collisions_")})
         if problem.injector is not None:
             problem.injector.restore(z["injector"])
