@@ -206,6 +206,7 @@ class Recorder:
 def stop_report(run, state):
     """The flow stop and the steady and rest criteria of a run: their settings, the times they were
     met (None: not met by the end) and their history at the output cadence; None without [stop]."""
+    from dpm.scene import stokes_velocity
     from dpm.stopping import rest_measures
 
     stop, record = run.stop, state.stop
@@ -226,7 +227,7 @@ def stop_report(run, state):
                             "met_time_s": met("steady_time")}
     if stop.rest_speed is not None:
         report["rest"] = {"measure": stop.rest_measure, "speed_fraction": run.scene["stop"]["rest_speed_fraction"],
-                          "u_stokes_m_s": stop.rest_speed / run.scene["stop"]["rest_speed_fraction"],
+                          "u_stokes_m_s": stokes_velocity(run.scene),
                           "threshold_m_s": stop.rest_speed, "window_s": stop.rest_window, "after_s": stop.rest_after,
                           "met": met("rest_time") is not None, "met_time_s": met("rest_time")}
     return report
@@ -256,10 +257,12 @@ def plot(out: Path, grid, state, x, h, h0, flowing_level, annulus=None) -> dict:
     if annulus is not None:
         fig, ax = plt.subplots(figsize=(4, 4))
         ax.plot(annulus["profile"], np.asarray(annulus["z_m"]) * 1e3)
-        ax.axhline(annulus["height_m"] * 1e3, ls="--", color="k",
-                   label=f"bed {annulus['height_m'] * 1e3:.2f} mm, packing {annulus['packing']:.3f}")
+        if np.isfinite(annulus["height_m"]):
+            ax.axhline(annulus["height_m"] * 1e3, ls="--", color="k",
+                       label=f"bed {annulus['height_m'] * 1e3:.2f} mm, packing {annulus['packing']:.3f}")
+            ax.legend()
         ax.set_xlabel(f"solid fraction (|y| < {annulus['band_m'] * 1e3:.3g} mm)")
-        ax.set_ylabel("height above the outer wall's bottom (mm)"); ax.legend()
+        ax.set_ylabel("height above the outer wall's bottom (mm)")
     else:
         with_history = bool(record["h_station"])
         fig, axes = plt.subplots(1, 2 if with_history else 1, figsize=(11 if with_history else 6, 3), squeeze=False)

@@ -15,7 +15,7 @@ SCENES = scene_directory()
 def test_every_shipped_scene_is_valid_and_listed(capsys):
     names = {name for name, _, _ in list_scenes()}
     for needed in ("channel_el0", "channel_el30", "annulus_el0", "annulus_el0p1", "annulus_el5", "settling_box",
-                   "channel_section", "channel_inflow_short", "annulus_small"):
+                   "channel_section", "channel_inflow_short", "channel_stop_short", "annulus_small"):
         assert needed in names
     assert main(["list"]) == 0
     assert "annulus_el5" in capsys.readouterr().out

@@ -168,7 +168,7 @@ BAD_STOPS = {
                                             "stop.flow_stop"),
     "rest fraction never met": ("channel_stop_short", {"rest_speed_fraction = 0.1": "rest_speed_fraction = 0.0"},
                                 "stop.rest_speed_fraction"),
-    "rest while the inflow never stops": ("channel_stop_short", {"flow_stop = 20.0\n": ""}, "never stops"),
+    "rest while the inflow never stops": ("channel_stop_short", {"flow_stop = 20.0": ""}, "never stops"),
     "rest first checked after the end": ("channel_stop_short", {"rest_window = 2.0": "rest_window = 2.0\nrest_after = 99.0"},
                                          "stop.rest_after"),
     "unknown rest measure": ("channel_stop_short", {'rest_measure = "mean_settling"': 'rest_measure = "median"'},
