@@ -125,10 +125,11 @@ SCHEMA = {
                                             "zero flow and nothing is injected; the outflow stays open"),
         "steady_station": (float, None, "x of the steady criterion's h, m (default: 0.67 of the box length from "
                                         "x-, the seed's x = 0.67 m); at least output.bed_window / 2 from the ends"),
-        "steady_tolerance": (float, None, "steady criterion: largest change (max - min) of h at the station over "
-                                          "steady_window, m (default: half a cell height)"),
-        "steady_window": (float, None, "steady criterion: time over which h must stay within steady_tolerance, "
-                                       "s (default: 20 output intervals, 20 output.every time.dt)"),
+        "steady_tolerance": (float, None, "steady criterion: largest change of h at the station, averaged over "
+                                          "steady_window, from one window to the next, m (default: half a cell "
+                                          "height)"),
+        "steady_window": (float, None, "steady criterion: the averaging window of h, s, in whole output intervals "
+                                       "(default: 20 of them, 20 output.every time.dt)"),
         "rest_speed_fraction": (float, None, "rest criterion: the particle speed of rest_measure below this fraction of "
                                              "U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0), in (0, 1); the run "
                                              "ends when it is met (time.end stays the cap); unset: no criterion"),
@@ -444,9 +445,9 @@ def stop_criteria(scene: Scene, grid, boundaries, particles):
                              f"{window / 2} m from its ends")
         if not tolerance > 0:
             raise SceneError(f"stop.steady_tolerance must be > 0 m, got {tolerance}")
-        if not every * dt <= steady_window < end:
-            raise SceneError(f"stop.steady_window = {steady_window} s must lie in [{every * dt}, {end}) s: at least "
-                             f"one output interval (output.every time.dt) and shorter than time.end")
+        if not every * dt <= steady_window < end / 2:
+            raise SceneError(f"stop.steady_window = {steady_window} s must lie in [{every * dt}, {end / 2}) s: at "
+                             f"least one output interval (output.every time.dt), and two windows before time.end")
     rest_speed, fraction = None, st["rest_speed_fraction"]
     if fraction is not None:
         if not 0 < fraction < 1:

@@ -4,8 +4,13 @@ after the flow ceases and the bed collapses).
 - **Flow stop** at a given time, or when the steady criterion is met. From the next step on every
   inflow face carries zero flow rate and nothing is injected; the outflow face stays open.
 - **Steady criterion**: the flowing bed height h at x = ``station`` (eps_bar of Eq. 20 over the
-  window ``bed_window`` crossing ``level`` = 1 - phi_i) stays within ``tolerance`` (max - min) at
-  every output record of the last ``window`` seconds, with a bed there (0 < h) at each. It is
+  window ``bed_window`` crossing ``level`` = 1 - phi_i), averaged over the output records of the
+  last ``window`` seconds, differs from its average over the ``window`` before by at most
+  ``tolerance``, with a bed there (0 < h) at every one of those records; ``window`` is rounded
+  to whole output intervals. Averages, not single values: the suspension above the bed sits at
+  the level itself, so single records spike upwards wherever it is a little denser (on a 10 cm
+  piece of channel_el0, at its station, h sat at 0.70-0.75 mm with spikes to 1.9 mm in a third of
+  the records, every 2 s over 200 s; the averages of 10 records moved by at most 0.23 mm). It is
   evaluated while the inflow runs; only ``flow_stop = "steady"`` makes it stop the flow.
 - **Rest criterion**: a particle speed is below ``rest_speed`` (a fraction of U_Stokes) at every
   output record of the last ``rest_window`` seconds, counted from ``rest_after`` and never from
@@ -55,7 +60,7 @@ class StopCriteria:
     steady : bool
         Whether the steady criterion is evaluated (the scene has an inflow).
     station, tolerance, window : float
-        x of h (m), its largest change (m), over this time (s).
+        x of h (m), the largest change of its window average (m), the window (s).
     level, bed_window : float
         eps_bar level of h (1 - phi_i) and the Eq. 20 window (m).
     rest_speed : float or None
@@ -118,11 +123,11 @@ class StopCriteria:
         return float(bed_height_profile(self.grid, porosity, self.level, self.bed_window, [self.station])[1][0])
 
     def _steady_now(self, record, t) -> bool:
-        recent = _window(record["times"], record["times"][0], self.window, t)
-        if recent is None:
+        n = max(1, int(round(self.window / (self.every * self.dt))))
+        h = np.asarray(record["h_station"][-2 * n:])
+        if len(h) < 2 * n or not np.all(np.isfinite(h) & (h > 0)):
             return False
-        h = np.asarray(record["h_station"])[recent]
-        return bool(np.all(np.isfinite(h) & (h > 0)) and h.max() - h.min() <= self.tolerance)
+        return bool(abs(h[n:].mean() - h[:n].mean()) <= self.tolerance)
 
     def _stop_flow(self, state) -> None:
         state.stop["flow_stop_time"] = state.time

@@ -100,14 +100,16 @@ def test_steady_and_rest_criteria_are_met_when_their_windows_first_hold():
     from dpm.grid import Grid
     from dpm.stopping import StopCriteria, new_stop_record
 
-    # no bed until t0 = 10 s, then h = h_inf (1 - exp(-(t - t0) / tau)); records every 0.5 s;
-    # steady when h changed by <= tol over the last W = 5 s: h_inf e^{-(t - t0)/tau} (e^{W/tau} - 1) <= tol
+    # no bed until t0 = 10 s, then h = h_inf (1 - exp(-(t - t0) / tau)); records every c = 0.5 s;
+    # steady when the means of h over the last n = W / c records and the n before differ by <= tol:
+    # h_inf / n (e^{W/tau} - 1)^2 / (e^{c/tau} - 1) e^{-(t - t0)/tau} <= tol
     grid = Grid.from_box((0, 0, 0), (0.1, 1e-3, 1e-3), (20, 2, 10))
     dt, every, h_inf, tau, t0, tol, window = 0.1, 5, 6e-4, 4.0, 10.0, 1e-5, 5.0
     stop = StopCriteria(grid, dt, every, "steady", True, 0.05, tol, window, 0.95, 0.02, rest_speed=1e-5,
                         rest_window=2.0, rest_measure="max_speed")
     record = new_stop_record()
-    t_steady = t0 + tau * np.log(h_inf * (np.exp(window / tau) - 1) / tol)
+    c = every * dt
+    t_steady = t0 + tau * np.log(h_inf * (np.exp(window / tau) - 1) ** 2 / ((window / c) * tol * (np.exp(c / tau) - 1)))
     ended = None
     for step in range(1, 1000):
         t = step * dt
