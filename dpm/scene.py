@@ -488,15 +488,18 @@ BYTES_PER_CELL = 20000
 
 def memory_estimate(scene: Scene, grid) -> dict:
     """Peak memory a scene needs, bytes: the initial parcels plus all that the injection could add
-    by ``time.end`` (none leaving), on ``grid``. Returns {"parcels", "cells", "bytes"}."""
+    by ``time.end``, or by ``stop.flow_stop`` when that is a time (none leaving), on ``grid``.
+    Returns {"parcels", "cells", "bytes"}."""
     parcels = scene["particles"]["count"] if scene.has("particles") else 0
     injection = scene.values.get("injection")
     if injection is not None and scene.has("particles"):
         pa = scene["particles"]
         flow = scene["boundaries"][injection["face"]]["flow_rate"]
         parcel_volume = np.pi / 6 * pa["diameter"] ** 3 * injection["parcel_weight"]
+        stop = scene["stop"]["flow_stop"] if scene.has("stop") else None
+        duration = min(stop, scene["time"]["end"]) if isinstance(stop, float) else scene["time"]["end"]
         if parcel_volume > 0:
-            parcels += int(np.ceil(injection["volume_fraction"] * abs(flow) * scene["time"]["end"] / parcel_volume))
+            parcels += int(np.ceil(injection["volume_fraction"] * abs(flow) * duration / parcel_volume))
     per_parcel = BYTES_PER_PARCEL.get(scene["collisions"]["model"], max(BYTES_PER_PARCEL.values()))
     cells = int(np.prod(grid.shape))
     return {"parcels": parcels, "cells": cells, "bytes": parcels * per_parcel + cells * BYTES_PER_CELL}

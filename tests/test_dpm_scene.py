@@ -228,11 +228,16 @@ def test_memory_estimate_counts_the_injection_to_the_end():
     scene = load_scene(SCENES / "channel_el0.toml")
     d = scene["domain"]
     need = memory_estimate(scene, Grid.from_box(d["lower"], d["upper"], d["cells"], d["periodic"]))
-    # phi_i Q t_end over the volume of a parcel of 10 spheres of 73 um: 2.72e5 parcels over 400 s
-    injected = 0.05 * 100e-6 / 3600 * 400.0 / (10 * np.pi / 6 * 73e-6 ** 3)
+    # phi_i Q t_end over the volume of a parcel of 10 spheres of 73 um: 6.8e5 parcels over the 1000 s
+    # cap (the flow stops once h is steady, at a time not known in advance)
+    injected = 0.05 * 100e-6 / 3600 * 1000.0 / (10 * np.pi / 6 * 73e-6 ** 3)
     assert need["parcels"] == pytest.approx(injected, abs=1)
     assert need["cells"] == 2000 * 4 * 10
     assert need["bytes"] == need["parcels"] * BYTES_PER_PARCEL["mppic"] + need["cells"] * BYTES_PER_CELL
+    # a flow stop at a time ends the injection there
+    scene["stop"]["flow_stop"] = 200.0
+    assert memory_estimate(scene, Grid.from_box(d["lower"], d["upper"], d["cells"]))["parcels"] == pytest.approx(
+        injected / 5, abs=1)
 
 
 @pytest.mark.unit
