@@ -81,13 +81,15 @@ def annulus_bed(x: np.ndarray, radius: np.ndarray, volume: np.ndarray, annulus: 
     ``[z - d, z + d]`` (d the largest diameter; exact spherical-cap integrals) over the fluid
     volume of that slab inside the band and the annulus (times ``length`` along the axis), at slab
     centres d/4 apart from z_b + d up to the inner wall. Two diameters smooth out the layering of
-    a bed (a thinner slab between two layers of a loose lattice would read as the bed's top). With phi_peak the profile's maximum and
-    h1 the first height where phi falls below phi_peak / 2, the bed's packing is
-    phi_bed = (solid volume) / (fluid volume) of the band between z_b and z_b + h1; the bed height
-    h is the first height (linearly interpolated between slab centres) where phi falls below
-    phi_bed / 2. On a simple cubic lattice of touching spheres a slab two spacings thick holds two
-    layers whatever its position, so phi is flat inside such a bed and crosses phi_bed / 2 exactly
-    at its top (tested).
+    a bed (a thinner slab between two layers of a loose lattice would read as the bed's top).
+    With phi_peak the profile's maximum and h1 the first height where phi falls below
+    phi_peak / 2, the bed's packing is phi_bed = (solid volume) / (fluid volume) of the band
+    between z_b and z_b + h1; the bed height h is the first height (linearly interpolated between
+    slab centres) where phi falls below phi_bed / 2. On a simple cubic lattice of touching spheres
+    over a flat floor a slab two spacings thick holds two layers whatever its position, so phi is
+    flat inside the bed and crosses phi_bed / 2 exactly at its top; over the annulus's curved floor
+    the lattice loses sites next to the wall, phi_bed falls by 2-4% and h comes out within 0.1 d
+    (tested, and within 0.2 d for a loose lattice of spacing 1.1 d).
 
     Parameters
     ----------

@@ -130,9 +130,10 @@ SCHEMA = {
                                           "height)"),
         "steady_window": (float, None, "steady criterion: the averaging window of h, s, in whole output intervals "
                                        "(default: 20 of them, 20 output.every time.dt)"),
-        "rest_speed_fraction": (float, None, "rest criterion: the particle speed of rest_measure below this fraction of "
-                                             "U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0), in (0, 1); the run "
-                                             "ends when it is met (time.end stays the cap); unset: no criterion"),
+        "rest_speed_fraction": (float, None, "rest criterion: the particle speed of rest_measure below this "
+                                             "fraction of U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0), in "
+                                             "(0, 1); the run ends when it is met (time.end stays the cap); "
+                                             "unset: no criterion"),
         "rest_measure": (str, "max_speed", "the speed the rest criterion bounds: max_speed (largest |v|; DEM) | "
                                            "mean_settling (mean velocity along gravity; MPPIC and collision-free "
                                            "beds, whose parcel speeds keep a floor ~U_Stokes, dpm.stopping)"),

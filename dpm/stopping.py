@@ -16,8 +16,8 @@ after the flow ceases and the bed collapses).
   output record of the last ``rest_window`` seconds, counted from ``rest_after`` and never from
   before the flow stop. The run ends when it is met; the end time stays the cap. The speed is
   ``rest_measure = "max_speed"``, the largest |v| (DEM beds, which come to rest), or
-  ``"mean_settling"``, the mean velocity along gravity, v . g / |g| averaged over the particles:
-  zero once the particles' mean height stops falling. The second is for MPPIC parcels and
+  ``"mean_settling"``, the magnitude of the mean velocity along gravity, v . g / |g| averaged over
+  the particles: zero once the particles' mean height stops changing. The second is for MPPIC parcels and
   collision-free particles: their beds have no yield stress and their speeds keep a floor of the
   order of U_Stokes long after the bed has settled (the isotropy model's fluctuations; a deposit
   next to an open outlet, held at one pressure over its height, draining out as a slow gravity
@@ -64,7 +64,7 @@ class StopCriteria:
     level, bed_window : float
         eps_bar level of h (1 - phi_i) and the Eq. 20 window (m).
     rest_speed : float or None
-        Largest particle speed at rest (m/s); None: no rest criterion.
+        Bound of the rest criterion's speed (m/s); None: no rest criterion.
     rest_window, rest_after : float, s
     rest_measure : {"max_speed", "mean_settling"}
         Which speed the rest criterion bounds (module docstring).
@@ -101,7 +101,7 @@ class StopCriteria:
             record[key].append(value)
         if self.steady:
             record["h_station"].append(self.station_height(state.fluid.porosity))
-            if flowing and np.isnan(record["steady_time"]) and self._steady_now(record, t):
+            if flowing and np.isnan(record["steady_time"]) and self._steady_now(record):
                 record["steady_time"] = t
                 if self.flow_stop == "steady":
                     self._stop_flow(state)
@@ -112,7 +112,7 @@ class StopCriteria:
         if np.isfinite(record["flow_stop_time"]):
             since = max(since, record["flow_stop_time"])
         recent = _window(record["times"], since, self.rest_window, t)
-        speeds = np.asarray(record[self.rest_measure])
+        speeds = np.abs(record[self.rest_measure])
         if recent is not None and np.all(speeds[recent] < self.rest_speed):
             record["rest_time"] = t
             return True
@@ -122,7 +122,7 @@ class StopCriteria:
         """h at the steady station (m above the bottom)."""
         return float(bed_height_profile(self.grid, porosity, self.level, self.bed_window, [self.station])[1][0])
 
-    def _steady_now(self, record, t) -> bool:
+    def _steady_now(self, record) -> bool:
         n = max(1, int(round(self.window / (self.every * self.dt))))
         h = np.asarray(record["h_station"][-2 * n:])
         if len(h) < 2 * n or not np.all(np.isfinite(h) & (h > 0)):

@@ -47,7 +47,8 @@ def test_inflow_stops_and_the_run_ends_once_the_bed_is_at_rest(tmp_path):
     # the bed collapses: wherever a bed stood at the flow stop, the settled bed h0 (eps_bar 0.5)
     # lies below the flowing bed's top h (eps_bar 1 - phi_i); and there is a settled bed
     h, h0 = np.array(result["bed"]["h_m"]), np.array(result["bed"]["h0_m"])
-    assert result["bed"]["h_time_s"] == stop["flow_stop_time_s"] and result["bed"]["h0_time_s"] == result["final_time_s"]
+    assert result["bed"]["h_time_s"] == stop["flow_stop_time_s"]
+    assert result["bed"]["h0_time_s"] == result["final_time_s"]
     bed = h > 0
     assert bed.sum() >= 3 and np.all(h0[bed] <= h[bed]) and h0.max() > 0
 
@@ -127,7 +128,8 @@ def test_steady_and_rest_criteria_are_met_when_their_windows_first_hold():
     assert np.all(np.abs(np.array(record["h_station"])[np.array(record["times"]) < t0]) < 1e-15)   # no bed yet
     x = grid.cell_centres(0)
     stations = x[(x >= 0.01) & (x <= 0.09)]
-    np.testing.assert_allclose(record["h_at_stop"], np.full(len(stations), h_inf * (1 - np.exp(-(grid_time - t0) / tau))))
+    h_stop = h_inf * (1 - np.exp(-(grid_time - t0) / tau))
+    np.testing.assert_allclose(record["h_at_stop"], np.full(len(stations), h_stop))
     # at rest once the speed stayed below 1e-5 m/s for 2 s: the first record at or after
     # t_stop + ln(10) s, plus the window
     t_rest = grid_time + np.log(10.0) + 2.0
@@ -171,11 +173,13 @@ BAD_STOPS = {
     "rest fraction never met": ("channel_stop_short", {"rest_speed_fraction = 0.1": "rest_speed_fraction = 0.0"},
                                 "stop.rest_speed_fraction"),
     "rest while the inflow never stops": ("channel_stop_short", {"flow_stop = 20.0": ""}, "never stops"),
-    "rest first checked after the end": ("channel_stop_short", {"rest_window = 2.0": "rest_window = 2.0\nrest_after = 99.0"},
+    "rest first checked after the end": ("channel_stop_short",
+                                         {"rest_window = 2.0": "rest_window = 2.0\nrest_after = 99.0"},
                                          "stop.rest_after"),
     "unknown rest measure": ("channel_stop_short", {'rest_measure = "mean_settling"': 'rest_measure = "median"'},
                              "stop.rest_measure"),
-    "steady station outside the box": ("channel_stop_short", {"flow_stop = 20.0": "flow_stop = 20.0\nsteady_station = 0.02"},
+    "steady station outside the box": ("channel_stop_short",
+                                       {"flow_stop = 20.0": "flow_stop = 20.0\nsteady_station = 0.02"},
                                        "stop.steady_station"),
     # output.bed_window = 1 mm: the station must lie at least 0.5 mm from the ends
     "steady station too close to an end": ("channel_stop_short",
