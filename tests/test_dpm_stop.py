@@ -199,3 +199,14 @@ def test_bad_stop_exits_2_with_the_key_named_and_writes_nothing(tmp_path, capsys
     assert main(["run", str(scene_copy(tmp_path, name, edit)), "--out", str(out)]) == 2
     assert expected in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.unit
+def test_keys_prints_every_stop_key_with_its_units(capsys):
+    from dpm.scene import SCHEMA
+
+    assert main(["keys"]) == 0
+    out = capsys.readouterr().out
+    section = out[out.index("[stop]"):].split("\n[")[0]
+    assert all(key in section for key in SCHEMA["stop"])
+    assert "U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0)" in section and ", s" in section and ", m" in section
