@@ -237,3 +237,100 @@ def test_same_answer_on_any_thread_count():
     np.testing.assert_array_equal(one.x, two.x)
     np.testing.assert_array_equal(one.v, two.v)
     np.testing.assert_array_equal(one.omega, two.omega)
+
+
+# --- multi-rate stepping -------------------------------------------------------------------------
+@pytest.mark.unit
+def test_free_sphere_multirate_is_the_exact_push():
+    """Far from anything, a sphere takes each fluid step in one exact push: its trajectory is the
+    exact solution of dv/dt = (u_f - v) / tau + a to rounding, and its velocity and mean drag are
+    the single-rate sub-steps' to rounding (the exponential push composes exactly over sub-steps);
+    the single-rate position lags the exact one by the symplectic sub-steps' first-order error,
+    at most h |v_end - v_0|."""
+    uf, inv_tau, accel = np.array([0.003, 0.0, -0.001]), 500.0, np.array([0.0, 0.0, -6.0])
+    v0, x0, dt, steps = np.array([0.01, -0.02, 0.0]), np.array([0.005, 0.005, 0.005]), 1e-3, 5
+
+    def run(multirate):
+        p = Particles([x0], d=2 * R, rho=RHO, v=[v0])
+        model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, multirate=multirate)
+        forcing = ParticleForcing(uf[None].copy(), np.array([inv_tau]), accel[None].copy())
+        model.prepare(p, BOX, dt)
+        drag = np.mean([model.advance(p, BOX, forcing, dt)[0] for _ in range(steps)], axis=0)
+        return p, drag, model
+    multi, drag_multi, model = run(True)
+    single, drag_single, single_model = run(False)
+    assert model.stats["pushes"] == steps and model.stats["active"] == 0     # free throughout
+    t, v_inf = steps * dt, uf + accel / inv_tau
+    decay = np.exp(-t * inv_tau)
+    v_exact = v_inf + (v0 - v_inf) * decay
+    x_exact = x0 + v_inf * t + (v0 - v_inf) * (1 - decay) / inv_tau
+    np.testing.assert_allclose(multi.v[0], v_exact, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(multi.x[0], x_exact, rtol=0, atol=1e-16)
+    np.testing.assert_allclose(single.v[0], multi.v[0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(drag_single, drag_multi, rtol=1e-10)
+    h = single_model.substeps(dt)[1]
+    assert np.all(np.abs(single.x[0] - x_exact) <= h * np.abs(v_exact - v0) + 1e-16)
+
+
+def _head_on(multirate, restitution, dt, gap):
+    """Two spheres closing at 2 x 0.4 m/s along a skewed line from ``gap`` (m) apart, stepped by
+    ``dt`` (s) until they have separated again; returns (particles, model, axis)."""
+    speed = 0.4
+    axis = np.array([1.0, 0.3, -0.2]) / np.linalg.norm([1.0, 0.3, -0.2])
+    centre = np.array([0.005, 0.005, 0.005])
+    offset = (R + gap / 2) * axis
+    p = Particles([centre - offset, centre + offset], d=2 * R, rho=RHO, v=[speed * axis, -speed * axis])
+    model = make_collision_model("dem_hertz", Walls(), youngs_modulus=E, poisson_ratio=NU, restitution=restitution,
+                                 impact_velocity=2 * speed, multirate=multirate)
+    model.prepare(p, BOX, dt)
+    still = ParticleForcing.still(p.n)
+    for _ in range(int(2 * gap / (2 * speed) / dt) + 2):
+        model.advance(p, BOX, still, dt)
+    return p, model, axis
+
+
+@pytest.mark.verification
+@pytest.mark.parametrize("restitution", [1.0, 0.7])
+def test_multirate_head_on_collision_from_outside_the_skin(restitution):
+    """Two spheres that start free (1 mm apart, beyond the skin) collide inside an active step:
+    the rebound speed is the restitution, within the single-rate test's 2%, and momentum is
+    conserved; the steps before the collision were single exact pushes."""
+    p, model, axis = _head_on(True, restitution, 1e-4, 1e-3)
+    rebound = (p.v[1] - p.v[0]) @ axis / 0.8
+    assert rebound == pytest.approx(restitution, rel=0.02)
+    np.testing.assert_allclose(p.momentum(), 0.0, atol=1e-15)
+    assert model.stats["fallbacks"] == 0
+    assert model.stats["active"] < 2 * model.stats["steps"]         # some steps had both free
+
+
+@pytest.mark.unit
+def test_multirate_guard_fires_when_the_skin_bound_is_wrong(monkeypatch):
+    """With the speed bound forced to zero, two free spheres closing 0.8 mm in a step from 0.5 mm
+    apart end it overlapping: the guard must stop the run rather than let them pass."""
+    from dpm.collisions import dem_hertz
+    monkeypatch.setattr(dem_hertz, "free_speed_bound", lambda v, forcing, dt: np.zeros(v.shape[0]))
+    with pytest.raises(dem_hertz.MultirateError, match=r"contacts of free spheres .*multirate = false"):
+        _head_on(True, 0.7, 1e-3, 5e-4)
+
+
+@pytest.mark.unit
+def test_multirate_falls_back_when_an_active_sphere_leaves_the_budget():
+    """A sphere pressed 4% of d into the floor at rest is shot off at ~1 m/s, much further in one
+    step than the budget (the Verlet skin: nothing moves at the start): the step is redone
+    single-rate, bit-identical to a single-rate model's, while another sphere waits free."""
+    def start():
+        return Particles([[0.003, 0.005, R - 0.04 * 2 * R], [0.007, 0.005, 0.005]], d=2 * R, rho=RHO)
+
+    out = []
+    for multirate in (True, False):
+        p = start()
+        model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, restitution=0.9, multirate=multirate)
+        model.prepare(p, BOX, 1e-3)
+        drag = model.advance(p, BOX, ParticleForcing.still(p.n), 1e-3)
+        out.append((p, drag, model))
+    (multi, drag_multi, model), (single, drag_single, _) = out
+    assert model.stats["fallbacks"] == 1
+    assert multi.v[0, 2] > 0.5
+    np.testing.assert_array_equal(multi.x, single.x)
+    np.testing.assert_array_equal(multi.v, single.v)
+    np.testing.assert_array_equal(drag_multi, drag_single)

@@ -23,6 +23,26 @@ pi R sqrt(rho/G) / (0.1631 nu + 0.8766) and the Hertz contact time
 t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5) at the scene's ``impact_velocity`` v over
 ``steps_per_contact`` -- or the scene's own ``dt``, which is rejected if it is larger.
 
+Multi-rate stepping (``multirate = true``): at the start of each fluid step of length dt every
+sphere gets a speed bound V_i over the step. Without contacts its velocity is the exponential
+push's v(t) = e^(-t/tau) v_0 + (1 - e^(-t/tau)) v_inf, v_inf = u_f + tau a, a convex combination,
+so that |v(t)| <= V_i = max(|v_0|, |v_inf|) (|v_0| + |a| dt without drag) and it moves at most
+dt V_i. With the budget s = max(``MARGIN`` dt max_i V_i, the Verlet skin), a sphere is *free* when
+no other sphere is within 2 s of touching it and no wall within s; the rest are *active*. Free
+spheres take the whole fluid step in one exact push (:func:`dpm.kernels.push`, h = dt, exact
+position); the active ones are sub-stepped among themselves with their own Verlet list. A free
+sphere moves less than s / ``MARGIN``, so it cannot touch a free sphere or a wall during the step,
+and it cannot touch an active sphere as long as no active sphere moves more than s from its start,
+which contacts could break: that is checked at every rebuild of the active list (between two
+rebuilds no sphere moves more than half the skin from the last one), and if some active sphere
+has gone further the step is done again single-rate (``stats["fallbacks"]``). As a last guard a
+free sphere that ends the step touching anything raises :class:`MultirateError`. The active
+spheres' sub-step is the largest of: ``rayleigh_fraction`` Rayleigh times; the Hertz contact time
+at the largest closing speed bound V_i + V_j over the pairs within reach (V_i for a wall) over
+``steps_per_contact``; the period sqrt(m* / k_n) 2 pi of the stiffest current contact over
+``steps_per_contact`` (resolved, and far inside symplectic Euler's stability limit h < 2 / omega).
+It is decided afresh each fluid step from the state at its start, which a checkpoint holds.
+
 Neighbours: a Verlet list with a skin, built on cell-sorted particles with a 13-cell half stencil
 (each pair once), rebuilt when some particle has moved more than half the skin or the particle
 set changed (``Particles.epoch``); tangential springs are carried across rebuilds by particle id.
@@ -59,6 +79,16 @@ HERTZ_CONTACT_TIME = 2.87   # t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5), undamped He
 
 class DEMStepError(CollisionModelError):
     """A DEM time step above the largest stable one (the message gives that step)."""
+
+
+class MultirateError(CollisionModelError):
+    """A free sphere of a multi-rate step ended it touching something: the skin bound failed."""
+
+
+#: the multi-rate budget over the largest free-flight displacement dt max V_i: room for active
+#: spheres that contacts speed up (an equal sphere struck at rest leaves at most at the striker's
+#: speed); an active sphere that goes beyond it sends the step to the single-rate fallback
+MARGIN = 2.0
 
 
 # --- the restitution <-> damping relation ----------------------------------------------------
@@ -409,13 +439,17 @@ class HertzDEM(CollisionModel):
     max_overlap : float
         Largest initial overlap allowed, as a fraction of the smaller diameter (Hertz holds for
         small overlaps only).
+    multirate : bool
+        Sub-step only the spheres near a contact, with a sub-step from the speeds present (see
+        the module docstring); false: every sphere at the fixed largest stable step.
     """
 
     name = "dem_hertz"
 
     def __init__(self, walls=None, youngs_modulus=5e6, poisson_ratio=0.3, restitution=0.9, friction=0.5,
                  wall_youngs_modulus=None, wall_poisson_ratio=None, wall_friction=None, skin=0.1,
-                 impact_velocity=1.0, steps_per_contact=50, rayleigh_fraction=0.2, dt=None, max_overlap=0.05):
+                 impact_velocity=1.0, steps_per_contact=50, rayleigh_fraction=0.2, dt=None, max_overlap=0.05,
+                 multirate=False):
         super().__init__(walls)
         e_w = youngs_modulus if wall_youngs_modulus is None else wall_youngs_modulus
         nu_w = poisson_ratio if wall_poisson_ratio is None else wall_poisson_ratio
@@ -430,7 +464,8 @@ class HertzDEM(CollisionModel):
                   ("steps_per_contact", steps_per_contact, steps_per_contact >= 10, ">= 10"),
                   ("rayleigh_fraction", rayleigh_fraction, 0 < rayleigh_fraction <= 1, "in (0, 1]"),
                   ("dt", dt, dt is None or dt > 0, "> 0 s"),
-                  ("max_overlap", max_overlap, 0 <= max_overlap < 0.5, "in [0, 0.5)"))
+                  ("max_overlap", max_overlap, 0 <= max_overlap < 0.5, "in [0, 0.5)"),
+                  ("multirate", multirate, isinstance(multirate, bool), "true or false"))
         for name, value, ok, valid in checks:
             if not ok:
                 raise CollisionModelError(f"dem_hertz: {name} must be {valid}, got {value}")
@@ -438,7 +473,7 @@ class HertzDEM(CollisionModel):
         self.restitution = float(restitution)
         self.skin, self.impact_velocity = float(skin), float(impact_velocity)
         self.steps_per_contact, self.rayleigh_fraction = int(steps_per_contact), float(rayleigh_fraction)
-        self.fixed_dt, self.max_overlap = dt, float(max_overlap)
+        self.fixed_dt, self.max_overlap, self.multirate = dt, float(max_overlap), multirate
         e_pp = 1.0 / (2.0 * (1.0 - poisson_ratio ** 2) / youngs_modulus)
         g_pp = 1.0 / (4.0 * (2.0 - poisson_ratio) * (1.0 + poisson_ratio) / youngs_modulus)
         e_pw = 1.0 / ((1.0 - poisson_ratio ** 2) / youngs_modulus + (1.0 - nu_w ** 2) / e_w)
@@ -449,6 +484,9 @@ class HertzDEM(CollisionModel):
         self.largest_stable_step = None
         self._list = None
         self.rebuilds = 0
+        #: multi-rate counts: fluid steps, fallbacks to single-rate, sphere pushes (sub-steps of
+        #: the active spheres plus one a free sphere), active spheres and sub-steps summed over steps
+        self.stats = dict.fromkeys(("steps", "fallbacks", "pushes", "active", "substeps"), 0)
 
     # --- step size ---------------------------------------------------------------------------
     def stable_step(self, particles) -> tuple[float, str]:
@@ -462,6 +500,7 @@ class HertzDEM(CollisionModel):
         t_pw = np.min(hertz_contact_time(mass, radius, self.coef[2], self.impact_velocity))
         t_contact = float(min(t_pp, t_pw))
         by_rayleigh = self.rayleigh_fraction * t_rayleigh
+        self._rayleigh_step = by_rayleigh
         by_contact = t_contact / self.steps_per_contact
         if by_rayleigh <= by_contact:
             return by_rayleigh, f"{self.rayleigh_fraction} x Rayleigh time {t_rayleigh:.3e} s"
@@ -495,30 +534,131 @@ class HertzDEM(CollisionModel):
     def advance(self, particles, grid, forcing, dt: float) -> np.ndarray:
         if self.largest_stable_step is None:
             self.prepare(particles, grid, dt)
-        with kernels.threads_for(particles.n):
-            return self._substep_loop(particles, grid, forcing, dt)
+        if self.multirate:
+            return self._multirate_step(particles, grid, forcing, dt)
+        return self._single_rate_step(particles, grid, forcing, dt)
 
-    def _substep_loop(self, particles, grid, forcing, dt):
-        """The sub-steps: the pair forces (:func:`pair_forces`), then one pass over the spheres
-        (:func:`forces_and_move`) that sums them, adds the walls, pushes, sums the drag, wraps
-        and tells whether the list is stale for the next sub-step."""
-        n_sub, h = self.substeps(dt)
-        mass, radius = particles.rho * particles.particle_volume, particles.radius   # fixed within the step
-        drag_sum = np.zeros((particles.n, 3))
+    def _single_rate_step(self, particles, grid, forcing, dt):
+        """Every sphere sub-stepped at the largest stable step."""
+        mass = particles.rho * particles.particle_volume
+        with kernels.threads_for(particles.n):
+            return self._substep_loop(particles, mass, grid, forcing.uf, forcing.inv_tau, forcing.accel,
+                                      *self.substeps(dt))
+
+    def _substep_loop(self, body, mass, grid, uf, inv_tau, accel, n_sub, h, budget=None):
+        """The sub-steps of ``body`` (the particles or an :class:`_Active` subset): the pair forces
+        (:func:`pair_forces`), then one pass over the spheres (:func:`forces_and_move`) that sums
+        them, adds the walls, pushes, sums the drag, wraps and tells whether the list is stale for
+        the next sub-step. Returns the mean drag (n, 3), N; or None, with ``budget`` (m) given, as
+        soon as a list rebuild finds a sphere more than ``budget`` less half the skin from where it
+        started (then some sphere may have been further than ``budget``)."""
+        radius = body.radius
+        drag_sum = np.zeros((body.n, 3))
         origin, spacing, shape, periodic = grid.as_arrays()
-        stale = self._stale(particles)
+        stale = self._stale(body)
+        x_start = body.x.copy() if budget is not None else None
         for _ in range(n_sub):
             if stale:
-                self._rebuild(particles, grid)
+                if budget is not None and _moved_beyond(body.x, x_start, self._box, self._periodic,
+                                                        budget - 0.5 * self._skin_length):
+                    return None
+                self._rebuild(body, grid)
             row_start, partner, tr_start, tr_pair, spring = self._list
             pair_force, pair_arm = self._pair_buffers
-            pair_forces(particles.x, particles.v, particles.omega, radius, mass, self._box, self._periodic,
+            pair_forces(body.x, body.v, body.omega, radius, mass, self._box, self._periodic,
                         self._pair_row, partner, self.coef, h, *spring, *pair_force, *pair_arm)
-            stale = forces_and_move(particles.x, particles.v, particles.omega, radius, mass, self.walls.packed,
+            stale = forces_and_move(body.x, body.v, body.omega, radius, mass, self.walls.packed,
                                     self._wall_spring, self.coef, row_start, tr_start, tr_pair, pair_force, pair_arm,
-                                    forcing.uf, forcing.inv_tau, forcing.accel, h, drag_sum, origin, spacing, shape,
+                                    uf, inv_tau, accel, h, drag_sum, origin, spacing, shape,
                                     periodic, self._box, self._x_built, 0.5 * self._skin_length)
         return drag_sum / n_sub
+
+    # --- multi-rate stepping (module docstring) -------------------------------------------------
+    def _multirate_step(self, particles, grid, forcing, dt):
+        """One fluid step: the active spheres sub-stepped, the free ones in one exact push."""
+        mass = particles.rho * particles.particle_volume
+        speed = free_speed_bound(particles.v, forcing, dt)
+        budget = max(MARGIN * dt * float(speed.max(initial=0.0)), self._skin_length)
+        row_start, partner = self._pairs(particles.x, particles.radius, 2.0 * budget, grid)
+        pair_row = np.repeat(np.arange(particles.n), np.diff(row_start))
+        gaps = self.walls.distances(particles.x) - particles.radius[:, None]
+        active = np.zeros(particles.n, bool)
+        active[pair_row] = active[partner] = True
+        active |= np.any(gaps <= budget, axis=1)
+        index, free = np.flatnonzero(active), np.flatnonzero(~active)
+        n_sub, h = self._active_substeps(particles, mass, speed, pair_row, partner, gaps, budget, dt)
+        before = (self._list, self._wall_spring, self._x_built, self._ids_built, self._epoch, self.rebuilds)
+        body = _Active(particles, index)
+        self._rebuild(body, grid)
+        drag_active = np.empty((0, 3))
+        if index.size:
+            with kernels.threads_for(index.size):
+                drag_active = self._substep_loop(body, mass[index], grid, forcing.uf[index], forcing.inv_tau[index],
+                                                 forcing.accel[index], n_sub, h, budget if free.size else None)
+        self.stats["steps"] += 1
+        if drag_active is None:
+            # an active sphere went beyond the budget: the whole step again, single-rate
+            (self._list, self._wall_spring, self._x_built, self._ids_built, self._epoch, self.rebuilds) = before
+            self._rebuild(particles, grid)
+            self.stats["fallbacks"] += 1
+            n_all = self.substeps(dt)[0]
+            self.stats["pushes"] += particles.n * n_all
+            self.stats["active"] += particles.n
+            self.stats["substeps"] += n_all
+            return self._single_rate_step(particles, grid, forcing, dt)
+        drag = np.empty((particles.n, 3))
+        drag[index] = drag_active
+        particles.x[index], particles.v[index], particles.omega[index] = body.x, body.v, body.omega
+        x_free, v_free, drag_free = particles.x[free], particles.v[free], np.empty((free.size, 3))
+        with kernels.threads_for(free.size):
+            kernels.push(x_free, v_free, forcing.uf[free], forcing.inv_tau[free], forcing.accel[free], mass[free],
+                         dt, True, drag_free)
+            kernels.wrap_periodic(x_free, *grid.as_arrays())
+        particles.x[free], particles.v[free], drag[free] = x_free, v_free, drag_free
+        self._check_free(particles, grid, ~active, budget)
+        self.stats["pushes"] += index.size * n_sub + free.size
+        self.stats["active"] += index.size
+        self.stats["substeps"] += n_sub
+        return drag
+
+    def _active_substeps(self, particles, mass, speed, pair_row, partner, gaps, budget, dt):
+        """Number and length (s) of the active spheres' sub-steps in a fluid step ``dt``, from the
+        pairs within reach (``pair_row``, ``partner``), the spheres' gaps to the walls (m) and
+        their speed bounds (m/s; module docstring); a fixed ``dt`` of the scene stands."""
+        if self.fixed_dt is not None:
+            return self.substeps(dt)
+        e_pp, e_pw = self.coef[0], self.coef[2]
+        radius = particles.radius
+        i, j = pair_row, partner
+        rstar, mstar = radius[i] * radius[j] / (radius[i] + radius[j]), mass[i] * mass[j] / (mass[i] + mass[j])
+        walled = np.flatnonzero(np.any(gaps <= budget, axis=1))
+        with np.errstate(divide="ignore"):       # a pair at rest: no contact time bound
+            impact = min(np.min(hertz_contact_time(mstar, rstar, e_pp, speed[i] + speed[j]), initial=np.inf),
+                         np.min(hertz_contact_time(mass[walled], radius[walled], e_pw, speed[walled]), initial=np.inf))
+        # the stiffest current contact: k_n = 4/3 E* sqrt(R* delta), period 2 pi sqrt(m* / k_n)
+        d = particles.x[j] - particles.x[i]
+        d -= self._box * np.round(d / self._box) * self._periodic
+        overlap = radius[i] + radius[j] - np.sqrt(np.einsum("ij,ij->i", d, d))
+        on = overlap > 0
+        p, w = np.nonzero(gaps < 0)
+        stiffness = 4.0 / 3.0 * np.r_[e_pp * np.sqrt(rstar[on] * overlap[on]),
+                                      e_pw * np.sqrt(radius[p] * -gaps[p, w])]
+        period = float(np.min(2 * np.pi * np.sqrt(np.r_[mstar[on], mass[p]] / stiffness), initial=np.inf))
+        h = min(self._rayleigh_step, impact / self.steps_per_contact, period / self.steps_per_contact)
+        n = max(1, math.ceil(dt / h * (1.0 - 1e-12)))
+        return n, dt / n
+
+    def _check_free(self, particles, grid, free, budget):
+        """Raise :class:`MultirateError` if a free sphere touches a sphere or a wall."""
+        row_start, partner = self._pairs(particles.x, particles.radius, 0.0, grid)
+        rows = np.repeat(np.arange(particles.n), np.diff(row_start))
+        hit = (free[rows] | free[partner]).sum()
+        if len(self.walls):
+            hit += int(np.sum(free[:, None] & (self.walls.distances(particles.x) < particles.radius[:, None])))
+        if hit:
+            raise MultirateError(f"dem_hertz: {hit} contacts of free spheres at the end of a multi-rate step: the "
+                                 f"skin bound (budget {budget:.3e} m) does not hold; run with "
+                                 f"collisions.parameters.multirate = false")
 
     # --- checkpoints --------------------------------------------------------------------------
     _LIST = ("row_start", "partner", "tr_start", "tr_pair", "spring")
@@ -530,7 +670,8 @@ class HertzDEM(CollisionModel):
         arrays = dict(zip(self._LIST, self._list))
         arrays["spring"] = self._list[4].T
         arrays.update(wall_spring=self._wall_spring, x_built=self._x_built, ids_built=self._ids_built,
-                      epoch=np.array(self._epoch), rebuilds=np.array(self.rebuilds))
+                      epoch=np.array(self._epoch), rebuilds=np.array(self.rebuilds),
+                      multirate_stats=np.array([self.stats[k] for k in sorted(self.stats)]))
         return arrays
 
     def restore(self, arrays: dict) -> None:
@@ -539,6 +680,8 @@ class HertzDEM(CollisionModel):
         self._wall_spring = np.array(arrays["wall_spring"])
         self._x_built, self._ids_built = np.array(arrays["x_built"]), np.array(arrays["ids_built"])
         self._epoch, self.rebuilds = int(arrays["epoch"]), int(arrays["rebuilds"])
+        if "multirate_stats" in arrays:
+            self.stats = dict(zip(sorted(self.stats), (int(c) for c in arrays["multirate_stats"])))
 
     # --- neighbour list upkeep ---------------------------------------------------------------
     def _set_list(self, row_start, partner, tr_start, tr_pair, spring):
@@ -555,15 +698,18 @@ class HertzDEM(CollisionModel):
         box, periodic = self._box, self._periodic
         return _moved_beyond(particles.x, self._x_built, box, periodic, 0.5 * self._skin_length)
 
-    def _rebuild(self, particles, grid):
-        """Verlet list of the current positions, springs carried over from the previous list."""
+    def _pairs(self, x, radius, skin_length, grid):
+        """(row_start, partner): every pair of spheres closer than R_i + R_j + ``skin_length``
+        (m), each once, on cell-sorted particles."""
         origin, spacing, shape, periodic = grid.as_arrays()
         box = spacing * shape
-        self._skin_length = self.skin * float(particles.d.max(initial=0.0))
-        reach = float(particles.d.max(initial=0.0)) + self._skin_length
+        n = x.shape[0]
+        if n == 0:
+            return np.zeros(1, np.int64), np.empty(0, np.int64)
+        reach = 2.0 * float(radius.max(initial=0.0)) + skin_length
         ncell = np.maximum(1, np.floor(box / max(reach, 1e-300))).astype(np.int64)
         # no more cells than twice the particles: larger cells are still correct, and cheaper
-        excess = (np.prod(ncell) / max(2 * particles.n, 1000)) ** (1.0 / 3.0)
+        excess = (np.prod(ncell) / max(2 * n, 1000)) ** (1.0 / 3.0)
         if excess > 1.0:
             ncell = np.maximum(1, np.floor(ncell / excess)).astype(np.int64)
         for a in range(3):
@@ -573,22 +719,28 @@ class HertzDEM(CollisionModel):
                     f"contact ranges d_max (1 + skin) = {reach:.3e} m")
         cell_size = box / ncell
         self._box, self._periodic = box, periodic
-        key = np.empty(particles.n, np.int64)
-        _cell_keys(particles.x, origin, cell_size, ncell, periodic, key)
+        key = np.empty(n, np.int64)
+        _cell_keys(x, origin, cell_size, ncell, periodic, key)
         order, start = kernels.counting_sort(key, int(np.prod(ncell)))
-        count = np.empty(particles.n, np.int64)
-        row_start = np.zeros(particles.n + 1, np.int64)
-        args = (particles.x, particles.radius, self._skin_length, origin, cell_size, ncell, periodic, box,
-                order, start, _HALF_STENCIL, count, row_start)
+        count = np.empty(n, np.int64)
+        row_start = np.zeros(n + 1, np.int64)
+        args = (x, radius, skin_length, origin, cell_size, ncell, periodic, box, order, start, _HALF_STENCIL, count,
+                row_start)
         _neighbour_pass(False, *args, np.empty(0, np.int64))
         np.cumsum(count, out=row_start[1:])
         partner = np.empty(row_start[-1], np.int64)
         _neighbour_pass(True, *args, partner)
+        return row_start, partner
+
+    def _rebuild(self, particles, grid):
+        """Verlet list of the current positions, springs carried over from the previous list."""
+        self._skin_length = self.skin * float(particles.d.max(initial=0.0))
+        row_start, partner = self._pairs(particles.x, particles.radius, self._skin_length, grid)
         tr_pair, tr_start = kernels.counting_sort(partner, particles.n)
         spring = np.zeros((3, partner.shape[0]))
         wall_spring = np.zeros((particles.n, len(self.walls), 3))
         if self._list is not None:
-            old_index_of_id = np.full(max(int(self._ids_built.max(initial=-1)) + 1, 0), -1, np.int64)
+            old_index_of_id = np.full(max(int(self._ids_built.max(initial=-1)) + 1, 1), -1, np.int64)
             old_index_of_id[self._ids_built] = np.arange(self._ids_built.shape[0])
             old_row_start, old_partner, _, _, old_spring = self._list
             _carry_springs(particles.ids, row_start, partner, old_index_of_id, old_row_start, old_partner,
@@ -608,6 +760,27 @@ def hertz_contact_time(mstar, rstar, estar, speed):
     """Duration (s) of an undamped Hertz impact at relative ``speed`` (m/s):
     t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5)."""
     return HERTZ_CONTACT_TIME * (mstar ** 2 / (rstar * estar ** 2 * speed)) ** 0.2
+
+
+def free_speed_bound(v, forcing, dt):
+    """Largest speed (m/s) of each sphere over a step ``dt`` (s) without contacts: the exact
+    push's velocity is a convex combination of v and v_inf = u_f + a / inv_tau, so
+    max(|v|, |v_inf|); without drag (inv_tau = 0) |v| + |a| dt."""
+    speed = np.linalg.norm(v, axis=1)
+    bound = speed + np.linalg.norm(forcing.accel, axis=1) * dt
+    drag = forcing.inv_tau > 0
+    terminal = forcing.uf[drag] + forcing.accel[drag] / forcing.inv_tau[drag, None]
+    bound[drag] = np.maximum(speed[drag], np.linalg.norm(terminal, axis=1))
+    return bound
+
+
+class _Active:
+    """Copies of the active spheres' state, as the list upkeep and the sub-steps see particles."""
+
+    def __init__(self, particles, index):
+        self.x, self.v, self.omega = particles.x[index], particles.v[index], particles.omega[index]
+        self.radius, self.d, self.ids = particles.radius[index], particles.d[index], particles.ids[index]
+        self.n, self.epoch = index.size, particles.epoch
 
 
 MODEL = HertzDEM
