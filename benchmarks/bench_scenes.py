@@ -49,6 +49,7 @@ from dpm.scene import build, load_scene, scene_directory  # noqa: E402
 from dpm.simulation import load_checkpoint, save_checkpoint  # noqa: E402
 
 BEFORE = "d2b14f2"   # main before issue 16's fluid work
+ANNULUS_HEADING = "# Annulus (DEM): single-rate against multi-rate"   # bench_annulus.py's section
 PHASES = ("fluid assembly", "fluid solve", "polymer stress", "particles", "collisions", "output")
 
 
@@ -189,7 +190,11 @@ def write(rows, full, notes):
     for (scene, fluid), (total, fluid_part) in full.items():
         lines.append(f"| {scene} | {fluid} | {total:.1f} | {fluid_part:.1f} |")
     lines += ["", *notes.get("extra", [])]
-    (HERE / "scenes_speed.md").write_text("\n".join(lines) + "\n")
+    page = HERE / "scenes_speed.md"
+    # the annulus section is benchmarks/bench_annulus.py's: keep it
+    old = page.read_text() if page.exists() else ""
+    annulus = old[old.index(ANNULUS_HEADING):] if ANNULUS_HEADING in old else ""
+    page.write_text("\n".join(lines) + "\n" + ("\n" + annulus if annulus else ""))
 
     import matplotlib
     matplotlib.use("Agg")

@@ -98,9 +98,9 @@ def test_sliding_sphere_obeys_coulomb_then_rolls():
     assert p.omega[0, 1] * R == pytest.approx(speeds[-1], rel=0.02)     # rolling without slip
 
 
-def poured_bed(seed=11):
+def poured_bed(seed=11, multirate=False):
     """About 1000 frictional spheres (an 8 x 8 x 16 lattice of spacing 1.5 d, each jittered by up to
-    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s.
+    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s, single- or multi-rate.
 
     Returns (kinetic energy / (n m g d), packing fraction of the bed's interior): the interior
     lies 1.5 d above the floor (its ordering) and 1 d below the third-highest layer's worth of
@@ -115,7 +115,7 @@ def poured_bed(seed=11):
     p = Particles(x, d=d, rho=RHO)
     model = make_collision_model("dem_hertz", Walls([Plane((0, 0, 0), (0, 0, 1))]), youngs_modulus=1e6,
                                  poisson_ratio=NU, restitution=0.3, friction=0.5, impact_velocity=1.0,
-                                 steps_per_contact=20)
+                                 steps_per_contact=20, multirate=multirate)
     gravity = ParticleForcing.still(p.n, (0.0, 0.0, -9.81))
     model.prepare(p, grid, 1e-3)
     for _ in range(300):
@@ -137,6 +137,16 @@ def test_poured_bed_packing_fraction():
     energy, packing = poured_bed()
     assert energy < 1e-3          # at rest
     assert 0.55 <= packing <= 0.64, packing
+
+
+@pytest.mark.verification
+def test_multirate_poured_bed_packs_as_single_rate():
+    """The poured bed, multi-rate: at rest, with a packing within 3 std devs (0.019) of the
+    single-rate mean over jitter seeds 1-20 (0.5706, std dev 0.0064, benchmarks/seed_spread_dpm.md;
+    a single-rate seed falls outside with probability 0.3%)."""
+    energy, packing = poured_bed(multirate=True)
+    assert energy < 1e-3
+    assert abs(packing - 0.5706) <= 3 * 0.0064, packing
 
 
 @pytest.mark.unit

@@ -1,0 +1,229 @@
+"""The annulus DEM, single-rate against multi-rate (dpm/collisions/dem_hertz.py, ``multirate``).
+
+``speed``: seconds per fluid step by phase, single-rate and multi-rate advanced from the same
+state in one process: annulus_el0 from its start (dilute, few contacts), and the reduced annulus
+from a checkpoint with a bed (``--late``, written by ``validate --checkpoint``). Phases: fluid
+(the fluid step), particles (the coupled step outside the fluid and the collision model), DEM
+sub-steps (the sub-step loop, list rebuilds included), DEM multi-rate upkeep (the rest of the
+collision model's advance: classification, the free spheres' push, the guard), output (one
+checkpoint, spread over ``output.checkpoint_every``). Written as a section of scenes_speed.md.
+
+``validate``: the reduced annulus (dpm/scenes/annulus_small.toml: 2000 spheres, R_o = 10 mm) run
+to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate and multi-rate, over particle-placement seeds;
+each run's bed height and packing fraction (:func:`bed`) and wall time go to
+annulus_multirate.csv next to this file, one row a run (rows are appended, so that the runs can
+be made one at a time).
+
+The bed is measured here from the particle positions, as issue 16 asks (from the outer wall's
+bottom, z = -R_o): in the column |y| < ``COLUMN`` under the axis, each sphere's height above the
+outer wall at its own y, sqrt(R_o^2 - y^2) + z, binned by one diameter; the bed's top h is where
+the binned solid fraction first falls below ``PHI_TOP`` (linearly interpolated), and its packing
+fraction is the mean over the bins from one diameter above the wall to one below h.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(REPO))
+
+from dpm.scene import build, load_scene, scene_directory  # noqa: E402
+from dpm.collisions import dem_hertz  # noqa: E402
+from dpm.simulation import load_checkpoint, save_checkpoint  # noqa: E402
+
+COLUMN = 2.0e-3     # half-width (m) of the column under the axis where the bed is measured
+PHI_TOP = 0.25      # solid fraction (about half a loose packing) that marks the bed's top
+
+
+def stokes_velocity(scene) -> float:
+    """Terminal speed (m/s) of one sphere in the scene's fluid: (rho_p - rho_f) g d^2 / (18 eta)."""
+    pa, fl = scene["particles"], scene["fluid"]
+    g = float(np.linalg.norm(scene["physics"]["gravity"]))
+    return (pa["density"] - fl["density"]) * g * pa["diameter"] ** 2 / (18.0 * fl["viscosity"])
+
+
+def bed(x, d, outer_radius, depth):
+    """(bed height h (m), packing fraction inside it) of the spheres at ``x`` (n, 3), axis along
+    x and gravity along -z (see the module docstring); ``depth`` is the domain's length along x."""
+    y, z = x[:, 1], x[:, 2]
+    column = (np.abs(y) < COLUMN) & (z < 0)
+    height = np.sqrt(outer_radius ** 2 - y[column] ** 2) + z[column]
+    edges = np.arange(0.0, 40.0 * d, d)
+    counts, _ = np.histogram(height, edges)
+    phi = counts * np.pi / 6 * d ** 3 / (2 * COLUMN * depth * d)
+    below = np.flatnonzero(phi < PHI_TOP)
+    k = below[0] if below.size else len(phi) - 1
+    if k == 0:
+        return 0.0, 0.0
+    # the top: between bin centres k-1 and k, where phi crosses PHI_TOP
+    centre = 0.5 * (edges[:-1] + edges[1:])
+    top = centre[k - 1] + (centre[k] - centre[k - 1]) * (phi[k - 1] - PHI_TOP) / (phi[k - 1] - phi[k])
+    inside = (edges[:-1] >= d) & (edges[1:] <= top - d)
+    return float(top), float(phi[inside].mean()) if inside.any() else float("nan")
+
+
+def run_reduced(seed, multirate, end_over_tc=1.2, checkpoint=None):
+    """One reduced annulus run; returns its row."""
+    scene = load_scene(scene_directory() / "annulus_small.toml")
+    scene["particles"]["seed"] = seed
+    if multirate is not None:
+        scene["collisions"]["parameters"]["multirate"] = multirate
+    an = scene["annulus"]
+    tc = an["outer_radius"] / stokes_velocity(scene)
+    run = build(scene)
+    state, model = run.state, run.solver.problem.collisions
+    n_steps = int(round(end_over_tc * tc / run.dt))
+    start = time.perf_counter()
+    for _ in range(n_steps):
+        run.solver.step(state, run.dt)
+    wall = time.perf_counter() - start
+    if checkpoint:
+        save_checkpoint(checkpoint, state, run.solver.problem)
+    depth = scene["domain"]["upper"][0] - scene["domain"]["lower"][0]
+    h, packing = bed(state.particles.x, scene["particles"]["diameter"], an["outer_radius"], depth)
+    return {"seed": seed, "multirate": bool(multirate), "spheres": state.particles.n, "t_over_tc": state.time / tc,
+            "steps": n_steps, "wall_s": round(wall, 1), "bed_height_mm": round(h * 1e3, 4),
+            "packing": round(packing, 4),
+            "max_speed_over_U": float(np.abs(state.particles.v).max() / stokes_velocity(scene)),
+            "stats": json.dumps(getattr(model, "stats", {}))}
+
+
+PHASES = ("fluid", "particles", "DEM sub-steps", "DEM multi-rate upkeep", "output")
+
+
+class Clock:
+    """Seconds in wrapped callables by name."""
+
+    def __init__(self):
+        self.seconds = {}
+
+    def wrap(self, owner, name, label):
+        inner = getattr(owner, name)
+        self.seconds.setdefault(label, 0.0)
+
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[label] += time.perf_counter() - start
+        setattr(owner, name, timed)
+
+
+def window(scene_name, multirate, steps, checkpoint=None, label=""):
+    """Per-step seconds by phase over ``steps`` steps after a first (warm-up) one, from the scene's
+    start or from ``checkpoint``."""
+    scene = load_scene(scene_directory() / f"{scene_name}.toml")
+    scene["collisions"]["parameters"]["multirate"] = multirate
+    run = build(scene)
+    settling, model = run.solver, run.solver.problem.collisions
+    state = run.state if checkpoint is None else load_checkpoint(checkpoint, settling.problem)
+    clock = Clock()
+    clock.wrap(settling.fluid_solver, "step", "fluid")
+    clock.wrap(model, "advance", "collisions")
+    clock.wrap(model, "_substep_loop", "DEM sub-steps")
+    clock.wrap(settling, "step", "step")
+    history = []
+    pushes = []
+    for _ in range(steps + 1):
+        before, count = dict(clock.seconds), model.stats["pushes"]
+        settling.step(state, run.dt)
+        history.append({k: clock.seconds[k] - before[k] for k in before})
+        pushes.append(model.stats["pushes"] - count if multirate else state.particles.n * model.substeps(run.dt)[0])
+
+    def mean(key):
+        return float(np.mean([h[key] for h in history[1:]]))
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        save_checkpoint(Path(tmp) / "c.npz", state, settling.problem)
+        output = (time.perf_counter() - start) / scene["output"]["checkpoint_every"]
+    tc = scene["annulus"]["outer_radius"] / stokes_velocity(scene)
+    row = {"scene": scene_name, "window": label, "mode": "multi-rate" if multirate else "single-rate",
+           "spheres": state.particles.n, "t_over_tc": state.time / tc,
+           "steps": steps, "pushes_per_step": float(np.mean(pushes[1:])),
+           "fluid": mean("fluid"), "particles": mean("step") - mean("fluid") - mean("collisions"),
+           "DEM sub-steps": mean("DEM sub-steps"),
+           "DEM multi-rate upkeep": mean("collisions") - mean("DEM sub-steps"),
+           "output": output}
+    row["total"] = sum(row[p] for p in PHASES)
+    row["stats"] = json.dumps(model.stats) if multirate else ""
+    return row
+
+
+def write_speed(rows, notes):
+    """The annulus section of scenes_speed.md (replacing an earlier one) and annulus_speed.csv."""
+    with open(HERE / "annulus_speed.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    from bench_scenes import ANNULUS_HEADING
+    lines = [ANNULUS_HEADING, "",
+             f"Produced by `benchmarks/bench_annulus.py speed`. {notes['machine']}. Load average "
+             f"{notes['load_before']} before, {notes['load_after']} after (other jobs shared the 2 cores). Both modes "
+             "advanced from the same state in one process; seconds per fluid step, mean over the window after its "
+             "first step; pushes = sphere sub-step updates per fluid step (a free sphere's one exact push counts 1).",
+             "", "| scene | window | mode | spheres | t/tc | pushes / step | " + " | ".join(PHASES) + " | total |",
+             "|---|---|---|---|---|---|" + "---|" * (len(PHASES) + 1)]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['window']} | {r['mode']} | {r['spheres']} | {r['t_over_tc']:.2f} | "
+                     f"{r['pushes_per_step']:.3g} | " + " | ".join(f"{r[p]:.3f}" for p in PHASES)
+                     + f" | **{r['total']:.3f}** |")
+    lines += ["", *notes["extra"]]
+    page = HERE / "scenes_speed.md"
+    text = page.read_text() if page.exists() else ""
+    if ANNULUS_HEADING in text:
+        text = text[:text.index(ANNULUS_HEADING)]
+    page.write_text(text.rstrip("\n") + "\n\n" + "\n".join(lines) + "\n")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    val = sub.add_parser("validate", help="reduced annulus runs to t/tc = 1.2")
+    val.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
+    val.add_argument("--mode", choices=["single", "multi"], required=True)
+    val.add_argument("--end", type=float, default=1.2, help="t / tc at the end")
+    val.add_argument("--checkpoint", type=Path, help="write the last run's final state here")
+    spd = sub.add_parser("speed", help="seconds per step by phase, both modes, same state")
+    spd.add_argument("--steps-single", type=int, default=2)
+    spd.add_argument("--steps-multi", type=int, default=10)
+    spd.add_argument("--late", type=Path, help="checkpoint of a reduced annulus run with a bed")
+    spd.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
+    args = parser.parse_args(argv)
+    if args.command == "speed":
+        from bench_scenes import ANNULUS_HEADING, machine
+        load_before = os.getloadavg()[0]
+        rows = []
+        windows = [("annulus_el0", "start", None)] + ([("annulus_small", "late", args.late)] if args.late else [])
+        for name, label, checkpoint in windows:
+            for multirate, steps in ((False, args.steps_single), (True, args.steps_multi)):
+                rows.append(window(name, multirate, steps, checkpoint, label))
+                print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
+        write_speed(rows, {"machine": machine(), "load_before": f"{load_before:.1f}",
+                           "load_after": f"{os.getloadavg()[0]:.1f}", "extra": args.note})
+        return
+    out = HERE / "annulus_multirate.csv"
+    for seed in args.seeds:
+        row = run_reduced(seed, None if args.mode == "single" else True, args.end, args.checkpoint)
+        row["load"] = round(os.getloadavg()[0], 1)
+        print(row, flush=True)
+        new = not out.exists()
+        with open(out, "a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+
+if __name__ == "__main__":
+    main()
