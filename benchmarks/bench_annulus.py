@@ -18,7 +18,8 @@ The bed is measured here from the particle positions, as issue 16 asks (from the
 bottom, z = -R_o): in the column |y| < ``COLUMN`` under the axis, each sphere's height above the
 outer wall at its own y, sqrt(R_o^2 - y^2) + z, binned by one diameter; the bed's top h is where
 the binned solid fraction first falls below ``PHI_TOP`` (linearly interpolated), and its packing
-fraction is the mean over the bins from one diameter above the wall to one below h.
+fraction is the mean over the bins below that one (the reduced annulus's bed is 2-3 layers deep,
+too thin for an interior away from the wall and the surface).
 """
 from __future__ import annotations
 
@@ -52,15 +53,16 @@ def stokes_velocity(scene) -> float:
     return (pa["density"] - fl["density"]) * g * pa["diameter"] ** 2 / (18.0 * fl["viscosity"])
 
 
-def bed(x, d, outer_radius, depth):
+def bed(x, d, outer_radius, depth, lower=-COLUMN, upper=COLUMN):
     """(bed height h (m), packing fraction inside it) of the spheres at ``x`` (n, 3), axis along
-    x and gravity along -z (see the module docstring); ``depth`` is the domain's length along x."""
+    x and gravity along -z, in the column ``lower`` < y < ``upper`` (see the module docstring);
+    ``depth`` is the domain's length along x."""
     y, z = x[:, 1], x[:, 2]
-    column = (np.abs(y) < COLUMN) & (z < 0)
+    column = (y > lower) & (y < upper) & (z < 0)
     height = np.sqrt(outer_radius ** 2 - y[column] ** 2) + z[column]
     edges = np.arange(0.0, 40.0 * d, d)
     counts, _ = np.histogram(height, edges)
-    phi = counts * np.pi / 6 * d ** 3 / (2 * COLUMN * depth * d)
+    phi = counts * np.pi / 6 * d ** 3 / ((upper - lower) * depth * d)
     below = np.flatnonzero(phi < PHI_TOP)
     k = below[0] if below.size else len(phi) - 1
     if k == 0:
@@ -68,8 +70,15 @@ def bed(x, d, outer_radius, depth):
     # the top: between bin centres k-1 and k, where phi crosses PHI_TOP
     centre = 0.5 * (edges[:-1] + edges[1:])
     top = centre[k - 1] + (centre[k] - centre[k - 1]) * (phi[k - 1] - PHI_TOP) / (phi[k - 1] - phi[k])
-    inside = (edges[:-1] >= d) & (edges[1:] <= top - d)
-    return float(top), float(phi[inside].mean()) if inside.any() else float("nan")
+    return float(top), float(phi[:k].mean())
+
+
+def bed_spread(x, d, outer_radius, depth, parts=4):
+    """Standard errors of :func:`bed`'s h (m) and packing from its column cut into ``parts``
+    side by side: the spread of the bed within one run."""
+    cuts = np.linspace(-COLUMN, COLUMN, parts + 1)
+    each = np.array([bed(x, d, outer_radius, depth, a, b) for a, b in zip(cuts[:-1], cuts[1:])])
+    return each.std(axis=0, ddof=1) / np.sqrt(parts)
 
 
 def run_reduced(seed, multirate, end_over_tc=1.2, checkpoint=None):
@@ -84,16 +93,21 @@ def run_reduced(seed, multirate, end_over_tc=1.2, checkpoint=None):
     state, model = run.state, run.solver.problem.collisions
     n_steps = int(round(end_over_tc * tc / run.dt))
     start = time.perf_counter()
-    for _ in range(n_steps):
+    for step in range(n_steps):
         run.solver.step(state, run.dt)
+        if step % 100 == 0:
+            print(f"  seed {seed} step {step}/{n_steps}: {time.perf_counter() - start:.0f} s, {model.stats}",
+                  flush=True)
     wall = time.perf_counter() - start
     if checkpoint:
-        save_checkpoint(checkpoint, state, run.solver.problem)
+        save_checkpoint(checkpoint.with_name(f"{checkpoint.stem}_seed{seed}.npz"), state, run.solver.problem)
     depth = scene["domain"]["upper"][0] - scene["domain"]["lower"][0]
-    h, packing = bed(state.particles.x, scene["particles"]["diameter"], an["outer_radius"], depth)
+    bed_args = (state.particles.x, scene["particles"]["diameter"], an["outer_radius"], depth)
+    (h, packing), (h_sem, packing_sem) = bed(*bed_args), bed_spread(*bed_args)
     return {"seed": seed, "multirate": bool(multirate), "spheres": state.particles.n, "t_over_tc": state.time / tc,
             "steps": n_steps, "wall_s": round(wall, 1), "bed_height_mm": round(h * 1e3, 4),
-            "packing": round(packing, 4),
+            "packing": round(packing, 4), "bed_height_sem_mm": round(h_sem * 1e3, 4),
+            "packing_sem": round(packing_sem, 4),
             "max_speed_over_U": float(np.abs(state.particles.v).max() / stokes_velocity(scene)),
             "stats": json.dumps(getattr(model, "stats", {}))}
 
@@ -193,7 +207,7 @@ def main(argv=None):
     val.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
     val.add_argument("--mode", choices=["single", "multi"], required=True)
     val.add_argument("--end", type=float, default=1.2, help="t / tc at the end")
-    val.add_argument("--checkpoint", type=Path, help="write the last run's final state here")
+    val.add_argument("--checkpoint", type=Path, help="write each run's final state here (_seed<n> added)")
     spd = sub.add_parser("speed", help="seconds per step by phase, both modes, same state")
     spd.add_argument("--steps-single", type=int, default=2)
     spd.add_argument("--steps-multi", type=int, default=10)
@@ -201,7 +215,7 @@ def main(argv=None):
     spd.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
     args = parser.parse_args(argv)
     if args.command == "speed":
-        from bench_scenes import ANNULUS_HEADING, machine
+        from bench_scenes import machine
         load_before = os.getloadavg()[0]
         rows = []
         windows = [("annulus_el0", "start", None)] + ([("annulus_small", "late", args.late)] if args.late else [])

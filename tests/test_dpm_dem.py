@@ -182,6 +182,8 @@ def test_unknown_model_and_parameters_are_named():
         make_collision_model("hard_sphere")
     with pytest.raises(CollisionModelError, match="restitution must be in"):
         make_collision_model("dem_hertz", restitution=0.0)
+    with pytest.raises(CollisionModelError, match="multirate must be true or false, got yes"):
+        make_collision_model("dem_hertz", multirate="yes")
     with pytest.raises(CollisionModelError, match="unexpected keyword argument 'stiffness'"):
         make_collision_model("dem_hertz", stiffness=1.0)
 

@@ -72,12 +72,15 @@ def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("model, state", [("dem_hertz", ("spring", "wall_spring", "x_built")),
-                                          ("mppic", ("step",))])
-def test_collision_model_resumes_bit_identically(tmp_path, model, state):
+@pytest.mark.parametrize("model, parameters, state", [
+    ("dem_hertz", "impact_velocity = 0.05\n", ("spring", "wall_spring", "x_built")),
+    ("dem_hertz", "impact_velocity = 0.05\nmultirate = true\n", ("spring", "wall_spring", "multirate_stats")),
+    ("mppic", "", ("step",))])
+def test_collision_model_resumes_bit_identically(tmp_path, model, parameters, state):
     # 200 spheres packed at ~1.1 d fall onto the floor: with DEM, sliding contacts with tangential
-    # springs (and the Verlet list they live in) exist when the run is split at step 10; with
-    # MPPIC the step count seeds the isotropy model's random numbers
+    # springs (and the Verlet list they live in) exist when the run is split at step 10 (multi-rate:
+    # the sub-steps are decided afresh from the state each step); with MPPIC the step count seeds
+    # the isotropy model's random numbers
     scene = scene_copy(tmp_path, "settling_box", {
         "upper = [4.0e-3, 4.0e-3, 4.0e-3]": "upper = [2.0e-3, 2.0e-3, 4.0e-3]",
         "cells = [3, 3, 3]": "cells = [2, 2, 4]", "periodic = [true, true, true]": "periodic = [true, true, false]",
@@ -85,7 +88,7 @@ def test_collision_model_resumes_bit_identically(tmp_path, model, state):
         'placement = "random"': 'placement = "lattice"\nregion_upper = [2.0e-3, 2.0e-3, 0.8e-3]',
         "count = 1528": "count = 200",
         "[time]": f'[collisions]\nmodel = "{model}"\n'
-                  + ("[collisions.parameters]\nimpact_velocity = 0.05\n" if model == "dem_hertz" else "") + "\n[time]"})
+                  + (f"[collisions.parameters]\n{parameters}" if parameters else "") + "\n[time]"})
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert main(["run", str(scene), "--out", str(straight), "--quiet", "--end", "0.03"]) == 0
     assert main(["run", str(scene), "--out", str(split), "--quiet", "--end", "0.02"]) == 0
