@@ -37,9 +37,9 @@ which contacts could break: that is checked at every rebuild of the active list 
 rebuilds no sphere moves more than half the skin from the last one), and if some active sphere
 has gone further the step is done again single-rate (``stats["fallbacks"]``). As a last guard a
 free sphere that ends the step touching anything raises :class:`MultirateError`. The active
-spheres' sub-step is the largest of: ``rayleigh_fraction`` Rayleigh times; the Hertz contact time
-at the largest closing speed bound V_i + V_j over the pairs within reach (V_i for a wall) over
-``steps_per_contact``; the period sqrt(m* / k_n) 2 pi of the stiffest current contact over
+spheres' sub-step is the smallest of: ``rayleigh_fraction`` Rayleigh times; the shortest Hertz
+contact time at the closing speed bounds V_i + V_j of the pairs within reach (V_i for a wall)
+over ``steps_per_contact``; the period 2 pi sqrt(m* / k_n) of the stiffest current contact over
 ``steps_per_contact`` (resolved, and far inside symplectic Euler's stability limit h < 2 / omega).
 It is decided afresh each fluid step from the state at its start, which a checkpoint holds.
 
