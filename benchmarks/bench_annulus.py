@@ -9,7 +9,8 @@ collision model's advance: classification, the free spheres' push, the guard), o
 checkpoint, spread over ``output.checkpoint_every``). Written as a section of scenes_speed.md.
 
 ``validate``: the reduced annulus (dpm/scenes/annulus_small.toml: 2000 spheres, R_o = 10 mm) run
-to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate and multi-rate, over particle-placement seeds;
+to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate and multi-rate DEM or MPPIC, over
+particle-placement seeds;
 each run's bed height and packing fraction (:func:`bed`) and wall time go to
 annulus_multirate.csv next to this file, one row a run (rows are appended, so that the runs can
 be made one at a time).
@@ -81,12 +82,15 @@ def bed_spread(x, d, outer_radius, depth, parts=4):
     return each.std(axis=0, ddof=1) / np.sqrt(parts)
 
 
-def run_reduced(seed, multirate, end_over_tc=1.2, checkpoint=None):
-    """One reduced annulus run; returns its row."""
+def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
+    """One reduced annulus run, ``mode`` single (DEM, single-rate), multi (DEM, multi-rate) or
+    mppic (MPPIC in place of DEM, one sphere a parcel: the scene's parcel_weight 1); its row."""
     scene = load_scene(scene_directory() / "annulus_small.toml")
     scene["particles"]["seed"] = seed
-    if multirate is not None:
-        scene["collisions"]["parameters"]["multirate"] = multirate
+    if mode == "mppic":
+        scene["collisions"]["model"] = "mppic"
+    else:
+        scene["collisions"]["parameters"]["multirate"] = mode == "multi"
     an = scene["annulus"]
     tc = an["outer_radius"] / stokes_velocity(scene)
     run = build(scene)
@@ -104,12 +108,15 @@ def run_reduced(seed, multirate, end_over_tc=1.2, checkpoint=None):
     depth = scene["domain"]["upper"][0] - scene["domain"]["lower"][0]
     bed_args = (state.particles.x, scene["particles"]["diameter"], an["outer_radius"], depth)
     (h, packing), (h_sem, packing_sem) = bed(*bed_args), bed_spread(*bed_args)
-    return {"seed": seed, "multirate": bool(multirate), "spheres": state.particles.n, "t_over_tc": state.time / tc,
+    return {"seed": seed, "mode": mode, "spheres": state.particles.n, "t_over_tc": state.time / tc,
             "steps": n_steps, "wall_s": round(wall, 1), "bed_height_mm": round(h * 1e3, 4),
             "packing": round(packing, 4), "bed_height_sem_mm": round(h_sem * 1e3, 4),
             "packing_sem": round(packing_sem, 4),
             "max_speed_over_U": float(np.abs(state.particles.v).max() / stokes_velocity(scene)),
-            "stats": json.dumps(getattr(model, "stats", {}))}
+            # pushes: sphere sub-step updates (single-rate: every sphere, every sub-step)
+            "stats": json.dumps(model.stats if mode == "multi" else
+                                {"pushes": state.particles.n * model.substeps(run.dt)[0] * n_steps}
+                                if mode == "single" else {})}
 
 
 PHASES = ("fluid", "particles", "DEM sub-steps", "DEM multi-rate upkeep", "output")
@@ -174,12 +181,90 @@ def window(scene_name, multirate, steps, checkpoint=None, label=""):
     return row
 
 
+def extrapolation(rows, full_steps=3440):
+    """Lines estimating the full annulus_el0 run (``full_steps`` steps to t/tc = 1.2) in each mode.
+
+    Single-rate: the start window's seconds a step, every step (its cost does not depend on the
+    bed). Multi-rate: the start window's seconds a step outside the sub-steps, every step, plus
+    the sub-steps' sphere pushes at the single-rate window's push rate (the same kernels on the
+    same 125,000 spheres), the pushes per sphere and step taken from the reduced runs of
+    annulus_multirate.csv, which cover the same t/tc (their mean over the run)."""
+    by = {(r["scene"], r["mode"]): r for r in rows}
+    single, multi = by.get(("annulus_el0", "single-rate")), by.get(("annulus_el0", "multi-rate"))
+    runs = HERE / "annulus_multirate.csv"
+    if single is None or multi is None or not runs.exists():
+        return []
+    with open(runs) as fh:
+        reduced = [r for r in csv.DictReader(fh) if r["mode"] == "multi"]
+    if not reduced:
+        return []
+    per_sphere = float(np.mean([json.loads(r["stats"])["pushes"] / (int(r["spheres"]) * int(r["steps"]))
+                                for r in reduced]))
+    rate = single["pushes_per_step"] / single["DEM sub-steps"]
+    overhead = multi["total"] - multi["DEM sub-steps"]
+    multi_h = full_steps * (overhead + per_sphere * single["spheres"] / rate) / 3600
+    return [f"Full annulus_el0 run ({full_steps} steps to t/tc = 1.2), extrapolated: single-rate "
+            f"{full_steps * single['total'] / 3600:.1f} h ({single['total']:.1f} s a step at every stage); multi-rate "
+            f"{multi_h:.1f} h: {overhead:.2f} s a step outside the sub-steps (start window) plus "
+            f"{per_sphere:.0f} pushes per sphere and step (mean of {len(reduced)} reduced runs to t/tc = 1.2, against "
+            f"{single['pushes_per_step'] / single['spheres']:.0f} single-rate) at the single-rate window's "
+            f"{rate:.3g} pushes/s."]
+
+
+def validation_lines():
+    """The reduced runs of annulus_multirate.csv as a table, and single- against multi-rate: the
+    difference of the mode means against 3 standard errors of that difference, from the
+    seed-to-seed standard deviation pooled over both modes (the same physics, if multi-rate is
+    right)."""
+    runs = HERE / "annulus_multirate.csv"
+    if not runs.exists():
+        return []
+    with open(runs) as fh:
+        rows = list(csv.DictReader(fh))
+    lines = ["## Validation: the reduced annulus to t/tc = 1.2", "",
+             "dpm/scenes/annulus_small.toml (2000 spheres d 200 um, R_o = 10 mm, 2 mm deep) to t/tc = 1.2 "
+             "(tc = R_o / U_Stokes = 1.15 s, 688 steps), one process a run, one thread, on the shared machine. "
+             "Bed height and packing from the particle positions (benchmarks/bench_annulus.py `bed`): from the "
+             "outer wall's bottom, in the column |y| < 2 mm; ± is the standard error from that column cut in "
+             "four.", "",
+             "| mode | seed | wall (s) | bed height (mm) | packing | pushes / sphere / step |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        pushes = json.loads(r["stats"]).get("pushes", float("nan")) / (int(r["spheres"]) * int(r["steps"]))
+        lines.append(f"| {r['mode']} | {r['seed']} | {float(r['wall_s']):.0f} | {float(r['bed_height_mm']):.3f} ± "
+                     f"{float(r['bed_height_sem_mm']):.3f} | {float(r['packing']):.3f} ± "
+                     f"{float(r['packing_sem']):.3f} | {pushes:.0f} |")
+    lines.append("")
+    groups = {m: [r for r in rows if r["mode"] == m] for m in ("single", "multi")}
+    if all(groups.values()) and sum(map(len, groups.values())) >= 3:
+        for key, unit in (("bed_height_mm", "mm"), ("packing", "")):
+            values = {m: np.array([float(r[key]) for r in g]) for m, g in groups.items()}
+            residuals = np.concatenate([v - v.mean() for v in values.values()])
+            pooled = np.sqrt(residuals @ residuals / (residuals.size - 2))
+            error = pooled * np.sqrt(sum(1 / v.size for v in values.values()))
+            diff = values["multi"].mean() - values["single"].mean()
+            lines.append(f"- {key}: multi-rate minus single-rate {diff:+.4f} {unit}; seed-to-seed std dev (pooled) "
+                         f"{pooled:.4f} {unit}; tolerance 3 standard errors of the difference = {3 * error:.4f} "
+                         f"{unit}: {'within' if abs(diff) <= 3 * error else 'OUTSIDE'}.")
+        walls = {m: np.mean([float(r["wall_s"]) for r in g]) for m, g in groups.items()}
+        lines.append(f"- wall time: single-rate / multi-rate = {walls['single'] / walls['multi']:.2f} (means; the "
+                     "runs were made at different moments of a shared machine, load in the csv).")
+    mppic = [r for r in rows if r["mode"] == "mppic"]
+    dem = [r for r in rows if r["mode"] in ("single", "multi")]
+    if mppic and dem:
+        mean = {key: (np.mean([float(r[key]) for r in mppic]), np.mean([float(r[key]) for r in dem]))
+                for key in ("bed_height_mm", "packing", "wall_s")}
+        lines.append(f"- MPPIC in place of DEM, one sphere a parcel: bed height {mean['bed_height_mm'][0]:.3f} mm "
+                     f"against DEM's {mean['bed_height_mm'][1]:.3f} mm (mean of every DEM run), packing "
+                     f"{mean['packing'][0]:.3f} against {mean['packing'][1]:.3f}, wall time {mean['wall_s'][0]:.0f} s "
+                     f"against {mean['wall_s'][1]:.0f} s.")
+    return lines + [""]
+
+
 def write_speed(rows, notes):
-    """The annulus section of scenes_speed.md (replacing an earlier one) and annulus_speed.csv."""
-    with open(HERE / "annulus_speed.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    """The annulus section of scenes_speed.md (replacing an earlier one), from the windows' rows
+    and the notes (machine, load, extra lines), which annulus_speed.json keeps for ``page``."""
+    (HERE / "annulus_speed.json").write_text(json.dumps({"rows": rows, "notes": notes}, indent=1) + "\n")
     from bench_scenes import ANNULUS_HEADING
     lines = [ANNULUS_HEADING, "",
              f"Produced by `benchmarks/bench_annulus.py speed`. {notes['machine']}. Load average "
@@ -192,7 +277,7 @@ def write_speed(rows, notes):
         lines.append(f"| {r['scene']} | {r['window']} | {r['mode']} | {r['spheres']} | {r['t_over_tc']:.2f} | "
                      f"{r['pushes_per_step']:.3g} | " + " | ".join(f"{r[p]:.3f}" for p in PHASES)
                      + f" | **{r['total']:.3f}** |")
-    lines += ["", *notes["extra"]]
+    lines += ["", *notes["extra"], "", *validation_lines()]
     page = HERE / "scenes_speed.md"
     text = page.read_text() if page.exists() else ""
     if ANNULUS_HEADING in text:
@@ -205,7 +290,7 @@ def main(argv=None):
     sub = parser.add_subparsers(dest="command", required=True)
     val = sub.add_parser("validate", help="reduced annulus runs to t/tc = 1.2")
     val.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
-    val.add_argument("--mode", choices=["single", "multi"], required=True)
+    val.add_argument("--mode", choices=["single", "multi", "mppic"], required=True)
     val.add_argument("--end", type=float, default=1.2, help="t / tc at the end")
     val.add_argument("--checkpoint", type=Path, help="write each run's final state here (_seed<n> added)")
     spd = sub.add_parser("speed", help="seconds per step by phase, both modes, same state")
@@ -213,7 +298,15 @@ def main(argv=None):
     spd.add_argument("--steps-multi", type=int, default=10)
     spd.add_argument("--late", type=Path, help="checkpoint of a reduced annulus run with a bed")
     spd.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
+    page = sub.add_parser("page", help="rewrite the section from annulus_speed.json and annulus_multirate.csv")
+    page.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
     args = parser.parse_args(argv)
+    if args.command == "page":
+        saved = json.loads((HERE / "annulus_speed.json").read_text())
+        notes = saved["notes"]
+        notes["extra"] = extrapolation(saved["rows"]) + args.note
+        write_speed(saved["rows"], notes)
+        return
     if args.command == "speed":
         from bench_scenes import machine
         load_before = os.getloadavg()[0]
@@ -223,12 +316,14 @@ def main(argv=None):
             for multirate, steps in ((False, args.steps_single), (True, args.steps_multi)):
                 rows.append(window(name, multirate, steps, checkpoint, label))
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
+        extra = extrapolation(rows) + args.note
+        print("\n".join(extra))
         write_speed(rows, {"machine": machine(), "load_before": f"{load_before:.1f}",
-                           "load_after": f"{os.getloadavg()[0]:.1f}", "extra": args.note})
+                           "load_after": f"{os.getloadavg()[0]:.1f}", "extra": extra})
         return
     out = HERE / "annulus_multirate.csv"
     for seed in args.seeds:
-        row = run_reduced(seed, None if args.mode == "single" else True, args.end, args.checkpoint)
+        row = run_reduced(seed, args.mode, args.end, args.checkpoint)
         row["load"] = round(os.getloadavg()[0], 1)
         print(row, flush=True)
         new = not out.exists()
