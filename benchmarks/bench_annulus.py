@@ -100,8 +100,8 @@ def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
     for step in range(n_steps):
         run.solver.step(state, run.dt)
         if step % 100 == 0:
-            print(f"  seed {seed} step {step}/{n_steps}: {time.perf_counter() - start:.0f} s, {model.stats}",
-                  flush=True)
+            print(f"  seed {seed} step {step}/{n_steps}: {time.perf_counter() - start:.0f} s, "
+                  f"{getattr(model, 'stats', '')}", flush=True)
     wall = time.perf_counter() - start
     if checkpoint:
         save_checkpoint(checkpoint.with_name(f"{checkpoint.stem}_seed{seed}.npz"), state, run.solver.problem)
