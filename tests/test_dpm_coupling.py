@@ -176,6 +176,29 @@ def test_momentum_exchange_is_exact_and_total_momentum_conserved():
 
 
 @pytest.mark.unit
+def test_multirate_dem_keeps_the_momentum_exchange_exact():
+    """The same balance with multi-rate DEM: a stirred lattice whose spheres are mostly free (one
+    exact push a step) and partly sub-stepped; the drag the fluid receives is the mean of what each
+    sphere felt, so the exchange closes to round-off and the box's total momentum is kept (contact
+    forces cancel pairwise)."""
+    solver, state, _ = homogeneous_suspension(0.05, seed=3, placement="lattice")
+    parts = state.particles
+    parts.v[:] = np.random.default_rng(4).normal(0, U_STOKES, parts.v.shape)
+    model = make_collision_model("dem_hertz", multirate=True)
+    model.prepare(parts, solver.problem.fluid.grid, 2e-3)
+    solver.problem.collisions = model
+    p0 = parts.momentum().copy()
+    for _ in range(5):
+        solver.step(state, 2e-3)
+    total = state.fluid.momentum(solver.problem.fluid) + parts.momentum()
+    scale = np.abs(p0).max() + np.abs(parts.momentum()).max()
+    assert np.abs(total - p0).max() < 1e-11 * scale
+    np.testing.assert_allclose(state.exchanged_momentum, -state.drag_impulse, rtol=0,
+                               atol=1e-12 * np.abs(state.drag_impulse).max())
+    assert 0 < model.stats["active"] < model.stats["steps"] * parts.n     # both kinds of sphere
+
+
+@pytest.mark.unit
 def test_closed_box_volume_balance_closes_with_porosity():
     L = 4e-3
     solver = settling_solver(Grid.from_box((0, 0, 0), (L, L, L), (4, 4, 4)), make_drag_model("stokes"))
