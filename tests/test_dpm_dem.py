@@ -98,9 +98,9 @@ def test_sliding_sphere_obeys_coulomb_then_rolls():
     assert p.omega[0, 1] * R == pytest.approx(speeds[-1], rel=0.02)     # rolling without slip
 
 
-def poured_bed(seed=11):
+def poured_bed(seed=11, multirate=False):
     """About 1000 frictional spheres (an 8 x 8 x 16 lattice of spacing 1.5 d, each jittered by up to
-    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s.
+    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s, single- or multi-rate.
 
     Returns (kinetic energy / (n m g d), packing fraction of the bed's interior): the interior
     lies 1.5 d above the floor (its ordering) and 1 d below the third-highest layer's worth of
@@ -115,7 +115,7 @@ def poured_bed(seed=11):
     p = Particles(x, d=d, rho=RHO)
     model = make_collision_model("dem_hertz", Walls([Plane((0, 0, 0), (0, 0, 1))]), youngs_modulus=1e6,
                                  poisson_ratio=NU, restitution=0.3, friction=0.5, impact_velocity=1.0,
-                                 steps_per_contact=20)
+                                 steps_per_contact=20, multirate=multirate)
     gravity = ParticleForcing.still(p.n, (0.0, 0.0, -9.81))
     model.prepare(p, grid, 1e-3)
     for _ in range(300):
@@ -137,6 +137,16 @@ def test_poured_bed_packing_fraction():
     energy, packing = poured_bed()
     assert energy < 1e-3          # at rest
     assert 0.55 <= packing <= 0.64, packing
+
+
+@pytest.mark.verification
+def test_multirate_poured_bed_packs_as_single_rate():
+    """The poured bed, multi-rate: at rest, with a packing within 3 std devs (0.019) of the
+    single-rate mean over jitter seeds 1-20 (0.5706, std dev 0.0064, benchmarks/seed_spread_dpm.md;
+    a single-rate seed falls outside with probability 0.3%)."""
+    energy, packing = poured_bed(multirate=True)
+    assert energy < 1e-3
+    assert abs(packing - 0.5706) <= 3 * 0.0064, packing
 
 
 @pytest.mark.unit
@@ -172,6 +182,8 @@ def test_unknown_model_and_parameters_are_named():
         make_collision_model("hard_sphere")
     with pytest.raises(CollisionModelError, match="restitution must be in"):
         make_collision_model("dem_hertz", restitution=0.0)
+    with pytest.raises(CollisionModelError, match="multirate must be true or false, got yes"):
+        make_collision_model("dem_hertz", multirate="yes")
     with pytest.raises(CollisionModelError, match="unexpected keyword argument 'stiffness'"):
         make_collision_model("dem_hertz", stiffness=1.0)
 
@@ -237,3 +249,100 @@ def test_same_answer_on_any_thread_count():
     np.testing.assert_array_equal(one.x, two.x)
     np.testing.assert_array_equal(one.v, two.v)
     np.testing.assert_array_equal(one.omega, two.omega)
+
+
+# --- multi-rate stepping -------------------------------------------------------------------------
+@pytest.mark.unit
+def test_free_sphere_multirate_is_the_exact_push():
+    """Far from anything, a sphere takes each fluid step in one exact push: its trajectory is the
+    exact solution of dv/dt = (u_f - v) / tau + a to rounding, and its velocity and mean drag are
+    the single-rate sub-steps' to rounding (the exponential push composes exactly over sub-steps);
+    the single-rate position lags the exact one by the symplectic sub-steps' first-order error,
+    at most h |v_end - v_0|."""
+    uf, inv_tau, accel = np.array([0.003, 0.0, -0.001]), 500.0, np.array([0.0, 0.0, -6.0])
+    v0, x0, dt, steps = np.array([0.01, -0.02, 0.0]), np.array([0.005, 0.005, 0.005]), 1e-3, 5
+
+    def run(multirate):
+        p = Particles([x0], d=2 * R, rho=RHO, v=[v0])
+        model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, multirate=multirate)
+        forcing = ParticleForcing(uf[None].copy(), np.array([inv_tau]), accel[None].copy())
+        model.prepare(p, BOX, dt)
+        drag = np.mean([model.advance(p, BOX, forcing, dt)[0] for _ in range(steps)], axis=0)
+        return p, drag, model
+    multi, drag_multi, model = run(True)
+    single, drag_single, single_model = run(False)
+    assert model.stats["pushes"] == steps and model.stats["active"] == 0     # free throughout
+    t, v_inf = steps * dt, uf + accel / inv_tau
+    decay = np.exp(-t * inv_tau)
+    v_exact = v_inf + (v0 - v_inf) * decay
+    x_exact = x0 + v_inf * t + (v0 - v_inf) * (1 - decay) / inv_tau
+    np.testing.assert_allclose(multi.v[0], v_exact, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(multi.x[0], x_exact, rtol=0, atol=1e-16)
+    np.testing.assert_allclose(single.v[0], multi.v[0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(drag_single, drag_multi, rtol=1e-10)
+    h = single_model.substeps(dt)[1]
+    assert np.all(np.abs(single.x[0] - x_exact) <= h * np.abs(v_exact - v0) + 1e-16)
+
+
+def _head_on(multirate, restitution, dt, gap):
+    """Two spheres closing at 2 x 0.4 m/s along a skewed line from ``gap`` (m) apart, stepped by
+    ``dt`` (s) until they have separated again; returns (particles, model, axis)."""
+    speed = 0.4
+    axis = np.array([1.0, 0.3, -0.2]) / np.linalg.norm([1.0, 0.3, -0.2])
+    centre = np.array([0.005, 0.005, 0.005])
+    offset = (R + gap / 2) * axis
+    p = Particles([centre - offset, centre + offset], d=2 * R, rho=RHO, v=[speed * axis, -speed * axis])
+    model = make_collision_model("dem_hertz", Walls(), youngs_modulus=E, poisson_ratio=NU, restitution=restitution,
+                                 impact_velocity=2 * speed, multirate=multirate)
+    model.prepare(p, BOX, dt)
+    still = ParticleForcing.still(p.n)
+    for _ in range(int(2 * gap / (2 * speed) / dt) + 2):
+        model.advance(p, BOX, still, dt)
+    return p, model, axis
+
+
+@pytest.mark.verification
+@pytest.mark.parametrize("restitution", [1.0, 0.7])
+def test_multirate_head_on_collision_from_outside_the_skin(restitution):
+    """Two spheres that start free (1 mm apart, beyond the skin) collide inside an active step:
+    the rebound speed is the restitution, within the single-rate test's 2%, and momentum is
+    conserved; the steps before the collision were single exact pushes."""
+    p, model, axis = _head_on(True, restitution, 1e-4, 1e-3)
+    rebound = (p.v[1] - p.v[0]) @ axis / 0.8
+    assert rebound == pytest.approx(restitution, rel=0.02)
+    np.testing.assert_allclose(p.momentum(), 0.0, atol=1e-15)
+    assert model.stats["fallbacks"] == 0
+    assert model.stats["active"] < 2 * model.stats["steps"]         # some steps had both free
+
+
+@pytest.mark.unit
+def test_multirate_guard_fires_when_the_skin_bound_is_wrong(monkeypatch):
+    """With the speed bound forced to zero, two free spheres closing 0.8 mm in a step from 0.5 mm
+    apart end it overlapping: the guard must stop the run rather than let them pass."""
+    from dpm.collisions import dem_hertz
+    monkeypatch.setattr(dem_hertz, "free_speed_bound", lambda v, forcing, dt: np.zeros(v.shape[0]))
+    with pytest.raises(dem_hertz.MultirateError, match=r"contacts of free spheres .*multirate = false"):
+        _head_on(True, 0.7, 1e-3, 5e-4)
+
+
+@pytest.mark.unit
+def test_multirate_falls_back_when_an_active_sphere_leaves_the_budget():
+    """A sphere pressed 4% of d into the floor at rest is shot off at ~1 m/s, much further in one
+    step than the budget (the Verlet skin: nothing moves at the start): the step is redone
+    single-rate, bit-identical to a single-rate model's, while another sphere waits free."""
+    def start():
+        return Particles([[0.003, 0.005, R - 0.04 * 2 * R], [0.007, 0.005, 0.005]], d=2 * R, rho=RHO)
+
+    out = []
+    for multirate in (True, False):
+        p = start()
+        model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, restitution=0.9, multirate=multirate)
+        model.prepare(p, BOX, 1e-3)
+        drag = model.advance(p, BOX, ParticleForcing.still(p.n), 1e-3)
+        out.append((p, drag, model))
+    (multi, drag_multi, model), (single, drag_single, _) = out
+    assert model.stats["fallbacks"] == 1
+    assert multi.v[0, 2] > 0.5
+    np.testing.assert_array_equal(multi.x, single.x)
+    np.testing.assert_array_equal(multi.v, single.v)
+    np.testing.assert_array_equal(drag_multi, drag_single)
