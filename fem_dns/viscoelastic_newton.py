@@ -27,6 +27,7 @@ from petsc4py import PETSc
 
 from fem_dns.errors import SolverDivergedError
 from fem_dns.linear_solvers import ViscoelasticLinearSettings, checked_solve, viscoelastic_ksp
+from fem_dns.sparsity import compact_matrix, component_coupling
 from fem_dns.stokes import _field_index_sets
 
 
@@ -122,13 +123,22 @@ class MonolithicNewton:
         self.linear_log = []
         self.linear_solves = 0
 
+    def _create_matrix(self):
+        """The Jacobian's matrix, on the compact pattern of ``fem_dns.sparsity`` (a third of
+        dolfinx's entries on the periodic arrays, without its pattern's transient) where that
+        applies, else dolfinx's (dolfinx_mpc's) own."""
+        table = component_coupling(self.J, self.state.function_space)
+        A = None if table is None else compact_matrix(self.J, self.state.function_space, table, self.mpc)
+        if A is not None:
+            return A
+        return (fem_petsc.create_matrix(self.J) if self.mpc is None
+                else dolfinx_mpc.assemble_matrix(self.J, self.mpc, bcs=self.bcs))
+
     def _assemble_matrix(self, A):
+        if A is None:
+            return self._create_matrix()
         if self.mpc is None:
-            if A is None:
-                return fem_petsc.create_matrix(self.J)
             fem_petsc.assemble_matrix(A, self.J, bcs=self.bcs)
-        elif A is None:
-            return dolfinx_mpc.assemble_matrix(self.J, self.mpc, bcs=self.bcs)
         else:
             dolfinx_mpc.assemble_matrix(self.J, self.mpc, bcs=self.bcs, A=A)
         return A

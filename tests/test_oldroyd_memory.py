@@ -1,0 +1,95 @@
+"""The Oldroyd-B solver's memory (issue 18, benchmarks/oldroyd_memory.md): the compact Jacobian
+pattern of ``fem_dns.sparsity`` and the FGMRES restart length.
+
+The compact matrix must hold exactly what dolfinx_mpc's full pattern holds after assembly (every
+value, at the initial state, at a random state and with the pseudo-time term on), in a third of
+the entries. The bound on stored entries a row is deterministic (a pattern, not a measured RSS,
+which moves with the allocator and the process's history): going back to dolfinx_mpc's pattern
+(about 330 entries a row on this cell) fails it.
+"""
+import ctypes
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dolfinx")
+import dolfinx_mpc  # noqa: E402
+from petsc4py import PETSc  # noqa: E402
+
+import fem_dns.continuation as continuation  # noqa: E402
+from fem_dns import oldroyd_b  # noqa: E402
+from fem_dns.linear_solvers import ViscoelasticLinearSettings, viscoelastic_ksp  # noqa: E402
+from fem_dns.problem import load_problem  # noqa: E402
+from fem_dns.sparsity import stored_entries  # noqa: E402
+from fem_dns.stokes import _field_index_sets  # noqa: E402
+from meshes import build_mesh  # noqa: E402
+from meshes.spheres import lattice  # noqa: E402
+
+
+class _Built(Exception):
+    """Raised once the steady-state solver of oldroyd_b.solve exists (it carries it)."""
+
+
+@pytest.fixture(scope="module")
+def solver(tmp_path_factory):
+    """The SteadyStateSolver (system and Newton) that ``oldroyd_b.solve`` builds for a coarse
+    simple cubic cell (c = 0.2, h_sphere 0.5, ~12k unknowns), caught before it solves anything."""
+    mesh_path = build_mesh(lattice("simple_cubic", 0.2), 0.5, 1.0, tmp_path_factory.mktemp("ob_memory"),
+                           name="sc").msh_path
+    problem = load_problem(mesh_path, eta_s=0.5, G=1.0)
+
+    class Caught(continuation.SteadyStateSolver):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            raise _Built(self)
+
+    original, oldroyd_b.SteadyStateSolver = oldroyd_b.SteadyStateSolver, Caught
+    try:
+        oldroyd_b.solve(problem, {"fluid": {"beta": 0.5, "Wi": 1.0}}, log=lambda *a, **k: None)
+    except _Built as built:
+        return built.args[0]
+    finally:
+        oldroyd_b.SteadyStateSolver = original
+    raise AssertionError("oldroyd_b.solve built no steady-state solver")
+
+
+@pytest.mark.verification
+def test_compact_jacobian_holds_every_value_of_the_full_pattern(solver):
+    newton = solver.newton
+    full = dolfinx_mpc.assemble_matrix(newton.J, newton.mpc, bcs=newton.bcs)
+    rows = full.getSize()[0]
+    assert stored_entries(newton.A) < 0.4 * stored_entries(full)
+    assert stored_entries(newton.A) < 150 * rows  # measured 126 (dolfinx_mpc: 382)
+    rng = np.random.default_rng(5)
+    state = newton.state
+    for label, inv_dt in (("initial state", 0.0), ("random state", 0.0), ("random state, pseudo-time", 3.0)):
+        if label != "initial state":
+            state.x.array[:] = rng.uniform(-1.0, 1.0, state.x.array.size)
+            state.x.scatter_forward()
+        solver.system.params.inv_dt.value = inv_dt
+        newton.A.zeroEntries()
+        newton._assemble_matrix(newton.A)
+        dolfinx_mpc.assemble_matrix(newton.J, newton.mpc, bcs=newton.bcs, A=full)
+        difference = full.copy()
+        difference.axpy(-1.0, newton.A, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        assert difference.norm() == 0.0, label
+        assert full.norm() > 1.0, label
+
+
+def test_fgmres_restart_is_the_default_setting(solver):
+    """The FGMRES basis (2 restart vectors of full length) is what the defaults say."""
+    newton = solver.newton
+    settings = ViscoelasticLinearSettings(method="fieldsplit")
+    W = newton.state.function_space
+    ksp = viscoelastic_ksp(newton.A, settings, _field_index_sets(W, newton.mpc.function_space))
+    assert ksp.getType() == "fgmres"
+    assert _gmres_restart(ksp) == settings.restart == ViscoelasticLinearSettings.restart == 30
+    ksp.destroy()
+
+
+def _gmres_restart(ksp) -> int:
+    """KSPGMRESGetRestart (petsc4py 3.18 has no wrapper): the restart PETSc will use."""
+    petsc = ctypes.CDLL("libpetsc_real.so.3.18")
+    restart = np.zeros(1, dtype=PETSc.IntType)
+    assert petsc.KSPGMRESGetRestart(ctypes.c_void_p(ksp.handle), restart.ctypes.data_as(ctypes.c_void_p)) == 0
+    return int(restart[0])
