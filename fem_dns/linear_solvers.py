@@ -206,12 +206,14 @@ class ViscoelasticLinearSettings:
     method : "mumps" (direct) or "fieldsplit" (FGMRES with the block preconditioner above)
     rtol, atol : FGMRES tolerances on the unpreconditioned residual (right preconditioning)
     max_it : FGMRES iteration limit (reaching it is a divergence); restart : FGMRES restart length
+        (FGMRES keeps 2 restart vectors of full length: 200 was 3.2 kB an unknown, 30 is 0.48 kB;
+        benchmarks/oldroyd_memory.md)
     """
     method: str = "mumps"
     rtol: float = 1e-8
     atol: float = 1e-14
     max_it: int = 400
-    restart: int = 200
+    restart: int = 30
 
     def __post_init__(self):
         if self.method not in VISCOELASTIC_METHODS:

@@ -27,6 +27,8 @@ Case options, table ``[oldroyd_b]`` (all optional):
                       more is taken as too long
     krylov_max_iterations  FGMRES iteration limit of the fieldsplit solver (default 400); a solve
                       that reaches it fails the Newton solve it belongs to (which then falls back)
+    krylov_restart    FGMRES restart length (default 30): FGMRES keeps 2 vectors of full length
+                      per iteration of a cycle, so 8 x 2 x restart bytes an unknown
     linear_solver     "fieldsplit" (default: FGMRES + block preconditioner) or "mumps"
                       (``linear_solvers.viscoelastic_ksp``; MUMPS took 35-55 s per factorisation of a
                       15k-unknown simple cubic cell here, the fieldsplit solve 1.7 s)
@@ -55,7 +57,7 @@ from meshes import tags
 GEOMETRY = Geometry("3d")
 OPTIONS = {"wi_path": list, "checkpoint": str, "max_pseudo_steps": int, "linear_solver": str,
            "dt_initial": (int, float), "newton_max_iterations": int, "pseudo_newton_max_iterations": int,
-           "krylov_max_iterations": int}
+           "krylov_max_iterations": int, "krylov_restart": int}
 
 
 class OldroydBInputError(DnsError):
@@ -81,7 +83,7 @@ def validate_options(options: dict | None) -> dict:
             name = "number" if isinstance(wanted, tuple) else wanted.__name__
             raise OldroydBInputError(f"[oldroyd_b] {key} must be a {name}, got {value!r}")
     for key in ("max_pseudo_steps", "newton_max_iterations", "pseudo_newton_max_iterations",
-                "krylov_max_iterations"):
+                "krylov_max_iterations", "krylov_restart"):
         if key in options and options[key] < 1:
             raise OldroydBInputError(f"[oldroyd_b] {key} must be >= 1, got {options[key]}")
     if "dt_initial" in options and not options["dt_initial"] > 0:
@@ -169,7 +171,9 @@ def solve(problem, case: dict, log=print) -> dict:
                                 constraint=constraint)
     linear = ViscoelasticLinearSettings(method=options.get("linear_solver", "fieldsplit"),
                                         max_it=options.get("krylov_max_iterations",
-                                                           ViscoelasticLinearSettings.max_it))
+                                                           ViscoelasticLinearSettings.max_it),
+                                        restart=options.get("krylov_restart",
+                                                            ViscoelasticLinearSettings.restart))
     defaults = SteadyStateSettings()
     settings = SteadyStateSettings(
         max_pseudo_steps=options.get("max_pseudo_steps", defaults.max_pseudo_steps),

@@ -34,6 +34,7 @@ def test_solve_checks_the_fluid_before_touching_the_problem():
                                             ({"max_pseudo_steps": 0}, "max_pseudo_steps"),
                                             ({"newton_max_iterations": 0}, "newton_max_iterations"),
                                             ({"krylov_max_iterations": 0}, "krylov_max_iterations must be >= 1"),
+                                            ({"krylov_restart": 0}, "krylov_restart must be >= 1"),
                                             ({"dt_initial": -0.1}, "dt_initial"),
                                             ({"dt_initial": "1e-2"}, "dt_initial must be a number"),
                                             ({"wi_path": 0.5}, "wi_path must be a list")])
