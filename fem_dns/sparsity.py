@@ -47,7 +47,8 @@ def component_coupling(form, W, n_cells: int = 48, seed: int = 0) -> np.ndarray 
     """Which field components the bilinear ``form`` couples: ``table[a, b]`` is True if some
     element matrix, at random coefficient and constant values in [0.5, 1.5) on ``n_cells``
     random cells (``seed``), has a nonzero (or non-finite) entry in a row of component a and a
-    column of component b. None if the form is not a single cell integral (not handled here).
+    column of component b, on any rank (collective). None if the form is not a single cell
+    integral (not handled here).
     """
     if set(form.integral_types) != {fem.IntegralType.cell} or len(form.integral_ids(fem.IntegralType.cell)) != 1:
         return None
@@ -71,72 +72,68 @@ def component_coupling(form, W, n_cells: int = 48, seed: int = 0) -> np.ndarray 
                _ffi.NULL, _ffi.NULL)
         rows, cols = np.nonzero(A != 0)  # NaN != 0: a non-finite entry counts as a coupling
         table[comp[dofs[rows]], comp[dofs[cols]]] = True
-    return table
+    return np.logical_or.reduce(mesh.comm.allgather(table))  # one table on every rank
 
 
 def compact_matrix(form, W, table, mpc=None) -> PETSc.Mat | None:
     """An AIJ matrix for the bilinear ``form`` on ``W`` (or on the constrained space of
     ``mpc``) holding only the pairs whose components ``table`` couples (slaves replaced by their
-    masters) and every diagonal, with the local-to-global map dolfinx assembles through. None
-    when a slave has more than one master or the space is blocked (then use dolfinx's own)."""
+    masters) and every diagonal, with the local-to-global map dolfinx assembles through. One
+    rank only: None when the mesh is distributed, a slave has more than one master or the space
+    is blocked (then use dolfinx's own)."""
     V = W if mpc is None else mpc.function_space
     comm = V.mesh.comm
     imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
-    n_owned, n_local = imap.size_local * bs, (imap.size_local + imap.num_ghosts) * bs
-    # each dof's representative: itself, or its master for a slave
-    rep = np.arange(n_local, dtype=np.int32)
-    comp = np.full(n_local, -1, dtype=np.int32)
-    comp_W = dof_components(W)
-    comp[:len(comp_W)] = comp_W
-    if mpc is not None:
-        offsets = mpc.masters.offsets
-        counts = np.diff(offsets)
-        if bs != 1 or counts.max(initial=0) > 1 or len(counts) < n_local:
-            return None
-        slaves = np.flatnonzero(counts[:n_local] == 1)
-        rep[slaves] = mpc.masters.array[offsets[slaves]]
-        comp[rep] = np.where(comp[rep] < 0, comp, comp[rep])  # ghost masters take their slave's
-    elif bs != 1:
+    n = imap.size_local * bs
+    offsets = mpc.masters.offsets if mpc is not None else np.zeros(n + 1, dtype=np.int32)
+    counts = np.diff(offsets)
+    # on 2 ranks the pattern below missed entries that dolfinx_mpc assembles (a few % of them, in
+    # rows coupled across the partition; cause not found): parallel runs keep dolfinx_mpc's own
+    if comm.size > 1 or bs != 1 or counts.max(initial=0) > 1 or len(counts) != n:
         return None
+    # each dof's representative: itself, or its master for a slave
+    rep = np.arange(n, dtype=np.int32)
+    slaves = np.flatnonzero(counts == 1)
+    rep[slaves] = mpc.masters.array[offsets[slaves]] if mpc is not None else slaves
+    comp = dof_components(W)
     n_cells = V.mesh.topology.index_map(V.mesh.topology.dim).size_local
     cells = V.dofmap.list.array.reshape(-1, V.dofmap.dof_layout.num_dofs)[:n_cells]
     cell_rep = rep[cells]
-    # cell-dof incidence C (a slave counts at its master): the pattern is C^T C masked by table
+    # cell-dof incidence C (a slave counts at its master): the pattern is C^T C masked by table,
+    # one row component at a time (a list of all pairs took 50 bytes an entry, 4x the matrix);
+    # each block keeps only its column indices (4 bytes an entry) until the CSR is filled
     C = sp.csr_matrix((np.ones(cell_rep.size, dtype=np.int16),
                        (np.repeat(np.arange(n_cells), cells.shape[1]), cell_rep.ravel())),
-                      shape=(n_cells, n_local))
+                      shape=(n_cells, n))
     CT = C.T.tocsr()
-    row_blocks = []
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    blocks = []
     for a in range(table.shape[0]):
         rows = np.flatnonzero(comp == a)
-        cols = np.flatnonzero(np.isin(comp, np.flatnonzero(table[a])))
-        block = (CT[rows] @ C[:, cols]).tocoo()
-        row_blocks.append((rows[block.row], cols[block.col]))
-    rows = np.concatenate([r for r, _ in row_blocks] + [np.arange(n_local, dtype=np.int32)])
-    cols = np.concatenate([c for _, c in row_blocks] + [np.arange(n_local, dtype=np.int32)])
-    del row_blocks, C, CT
-    to_global = imap.local_to_global(np.arange(n_local, dtype=np.int32)).astype(np.int64)
-    cols = to_global[cols]
-    ghost = rows >= n_owned
-    if comm.size > 1:  # rows of ghost dofs go to their owners
-        owner = np.asarray(imap.owners)[rows[ghost] - n_owned]
-        sends = [(to_global[rows[ghost][owner == r]], cols[ghost][owner == r]) for r in range(comm.size)]
-        received = comm.alltoall(sends)
-        start = imap.local_range[0] * bs
-        rows = np.concatenate([rows[~ghost].astype(np.int64)] + [g - start for g, _ in received])
-        cols = np.concatenate([cols[~ghost]] + [c for _, c in received])
-    else:
-        rows, cols = rows[~ghost], cols[~ghost]
-    N = imap.size_global * bs
-    pattern = sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n_owned, N))
-    del rows, cols
-    pattern.sum_duplicates()
-    pattern.sort_indices()
+        allowed = table[a].copy()
+        allowed[a] = True  # every diagonal (slave and Dirichlet rows hold only theirs)
+        cols = np.flatnonzero(allowed[comp])
+        diagonal = sp.csr_matrix((np.ones(len(rows), dtype=np.int16),
+                                  (np.arange(len(rows)), np.searchsorted(cols, rows))),
+                                 shape=(len(rows), len(cols)))
+        block = CT[rows] @ C[:, cols] + diagonal
+        block.sort_indices()
+        indptr[rows + 1] = np.diff(block.indptr)
+        blocks.append((rows, block.indptr, cols[block.indices].astype(np.int32)))
+        del block
+    del C, CT
+    np.cumsum(indptr, out=indptr)
+    indices = np.empty(indptr[-1], dtype=np.int32)
+    while blocks:
+        rows, block_indptr, block_cols = blocks.pop()
+        shift = indptr[rows] - block_indptr[:-1]
+        indices[np.repeat(shift, np.diff(block_indptr)) + np.arange(len(block_cols))] = block_cols
     A = PETSc.Mat().create(comm)
-    A.setSizes(((n_owned, N), (n_owned, N)))
+    A.setSizes(((n, n), (n, n)))
     A.setType(PETSc.Mat.Type.AIJ)
-    A.setPreallocationCSR((pattern.indptr.astype(PETSc.IntType), pattern.indices.astype(PETSc.IntType)))
-    del pattern
+    A.setPreallocationCSR((indptr.astype(PETSc.IntType), indices.astype(PETSc.IntType, copy=False)))
+    del indptr, indices
+    to_global = imap.local_to_global(np.arange(n, dtype=np.int32))
     lgmap = PETSc.LGMap().create(to_global.astype(PETSc.IntType), bsize=1, comm=comm)
     A.setLGMap(lgmap, lgmap)
     # assembly writes whole 94 x 94 cell blocks: the pairs outside the pattern are exact zeros

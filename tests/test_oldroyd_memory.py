@@ -31,11 +31,20 @@ class _Built(Exception):
 
 
 @pytest.fixture(scope="module")
-def solver(tmp_path_factory):
-    """The SteadyStateSolver (system and Newton) that ``oldroyd_b.solve`` builds for a coarse
-    simple cubic cell (c = 0.2, h_sphere 0.5, ~12k unknowns), caught before it solves anything."""
-    mesh_path = build_mesh(lattice("simple_cubic", 0.2), 0.5, 1.0, tmp_path_factory.mktemp("ob_memory"),
-                           name="sc").msh_path
+def mesh_path(tmp_path_factory):
+    """A coarse simple cubic cell (c = 0.2, h_sphere 0.5, ~12k unknowns)."""
+    return build_mesh(lattice("simple_cubic", 0.2), 0.5, 1.0, tmp_path_factory.mktemp("ob_memory"),
+                      name="sc").msh_path
+
+
+@pytest.fixture(scope="module")
+def solver(mesh_path):
+    return built_solver(mesh_path)
+
+
+def built_solver(mesh_path):
+    """The SteadyStateSolver (system and Newton) that ``oldroyd_b.solve`` builds for the mesh,
+    caught before it solves anything."""
     problem = load_problem(mesh_path, eta_s=0.5, G=1.0)
 
     class Caught(continuation.SteadyStateSolver):
@@ -55,13 +64,24 @@ def solver(tmp_path_factory):
 
 @pytest.mark.verification
 def test_compact_jacobian_holds_every_value_of_the_full_pattern(solver):
+    entries, differences = compare_with_full_pattern(solver)
+    rows = solver.newton.A.getSize()[0]
+    assert entries["compact"] < 0.4 * entries["full"]
+    assert entries["compact"] < 150 * rows  # measured 126 (dolfinx_mpc: 382)
+    for label, (norm, difference) in differences.items():
+        assert difference == 0.0 and norm > 1.0, label
+
+
+def compare_with_full_pattern(solver):
+    """Stored entries of the compact and of dolfinx_mpc's matrix, and the Frobenius norm of the
+    full-pattern Jacobian and of its difference from the compact one at the initial state, at a
+    random state, and at a random state with the pseudo-time term."""
     newton = solver.newton
     full = dolfinx_mpc.assemble_matrix(newton.J, newton.mpc, bcs=newton.bcs)
-    rows = full.getSize()[0]
-    assert stored_entries(newton.A) < 0.4 * stored_entries(full)
-    assert stored_entries(newton.A) < 150 * rows  # measured 126 (dolfinx_mpc: 382)
+    entries = {"compact": stored_entries(newton.A), "full": stored_entries(full)}
     rng = np.random.default_rng(5)
     state = newton.state
+    differences = {}
     for label, inv_dt in (("initial state", 0.0), ("random state", 0.0), ("random state, pseudo-time", 3.0)):
         if label != "initial state":
             state.x.array[:] = rng.uniform(-1.0, 1.0, state.x.array.size)
@@ -72,8 +92,8 @@ def test_compact_jacobian_holds_every_value_of_the_full_pattern(solver):
         dolfinx_mpc.assemble_matrix(newton.J, newton.mpc, bcs=newton.bcs, A=full)
         difference = full.copy()
         difference.axpy(-1.0, newton.A, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-        assert difference.norm() == 0.0, label
-        assert full.norm() > 1.0, label
+        differences[label] = (full.norm(), difference.norm())
+    return entries, differences
 
 
 def test_fgmres_restart_is_the_default_setting(solver):
@@ -93,3 +113,4 @@ def _gmres_restart(ksp) -> int:
     restart = np.zeros(1, dtype=PETSc.IntType)
     assert petsc.KSPGMRESGetRestart(ctypes.c_void_p(ksp.handle), restart.ctypes.data_as(ctypes.c_void_p)) == 0
     return int(restart[0])
+
