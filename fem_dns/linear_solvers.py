@@ -191,7 +191,7 @@ def reason_name(reason: int) -> str:
 
 
 # The monolithic Oldroyd-B Jacobian (u, p, G, Psi; fem_dns.viscoelastic_forms): MUMPS, or FGMRES
-# preconditioned by a block Gauss-Seidel sweep over (u, p) -> G -> Psi, with an upper Schur
+# preconditioned by a block Gauss-Seidel sweep over (u, p) -> G -> Psi (BlockGaussSeidel), with an upper Schur
 # factorisation on (u, p): BoomerAMG on the velocity block and on the Schur complement
 # approximation B diag(A_uu)^-1 B^T ("selfp"), Jacobi on the G block (the DEVSS projection's
 # P1 mass matrix) and ILU(0) (block Jacobi + ILU in parallel) on the advection-dominated Psi
@@ -251,9 +251,8 @@ def viscoelastic_ksp(A, settings: ViscoelasticLinearSettings, fields=None):
     ksp.setTolerances(rtol=settings.rtol, atol=settings.atol, max_it=int(settings.max_it))
     ksp.setGMRESRestart(int(settings.restart))
     pc = ksp.getPC()
-    pc.setType("fieldsplit")
-    pc.setFieldSplitType(PETSc.PC.CompositeType.MULTIPLICATIVE)
-    pc.setFieldSplitIS(("up", up), ("G", G), ("Psi", Psi))
+    pc.setType("python")
+    pc.setPythonContext(BlockGaussSeidel((("up", up), ("G", G), ("Psi", Psi)), prefix))
     for name in ("up", "G", "Psi"):
         opts[f"{prefix}fieldsplit_{name}_ksp_type"] = "preonly"
     inner = f"{prefix}fieldsplit_up_"
@@ -271,6 +270,55 @@ def viscoelastic_ksp(A, settings: ViscoelasticLinearSettings, fields=None):
     opts[f"{prefix}fieldsplit_Psi_pc_type"] = "ilu" if A.getComm().getSize() == 1 else "bjacobi"
     ksp.setFromOptions()
     return ksp
+
+
+class BlockGaussSeidel:
+    """A PCPYTHON context: one forward block Gauss-Seidel sweep over ``splits`` (name, IS),
+
+        y = 0;  for each split i in order:  y_i = K_i^-1 (x - A y)_i,
+
+    K_i the split's KSP on the diagonal block A_ii (options under ``prefix`` +
+    ``fieldsplit_<name>_``). This is PCFIELDSPLIT's multiplicative sweep without its copy of
+    the row blocks of A (``Afield``: every split's rows, all columns, a second Jacobian of
+    1.5-1.6 kB an unknown on the arrays, benchmarks/oldroyd_memory.md); the residual costs one
+    MatMult of A per split after the first instead of one of its rows.
+    """
+
+    def __init__(self, splits, prefix):
+        self.splits = list(splits)
+        self.prefix = prefix
+        self.ksps, self.blocks, self.work = [], [], None
+
+    def setUp(self, pc):
+        """Extract the diagonal blocks (in place after the first time: A is re-assembled)."""
+        A, _ = pc.getOperators()
+        if self.ksps:
+            for (_, iset), block in zip(self.splits, self.blocks):
+                A.createSubMatrix(iset, iset, submat=block)
+            return
+        self.work = A.createVecLeft()
+        for name, iset in self.splits:
+            block = A.createSubMatrix(iset, iset)
+            ksp = PETSc.KSP().create(A.getComm())
+            ksp.setOptionsPrefix(f"{self.prefix}fieldsplit_{name}_")
+            ksp.setOperators(block)
+            ksp.setFromOptions()
+            self.blocks.append(block)
+            self.ksps.append(ksp)
+
+    def apply(self, pc, x, y):
+        A, _ = pc.getOperators()
+        y.set(0.0)
+        for k, ((_, iset), ksp) in enumerate(zip(self.splits, self.ksps)):
+            r = x
+            if k > 0:
+                A.mult(y, self.work)
+                self.work.aypx(-1.0, x)
+                r = self.work
+            r_k, y_k = r.getSubVector(iset), y.getSubVector(iset)
+            ksp.solve(r_k, y_k)
+            r.restoreSubVector(iset, r_k)
+            y.restoreSubVector(iset, y_k)
 
 
 def checked_solve(ksp, b, x) -> dict:
