@@ -1,4 +1,4 @@
-"""A compact sparsity pattern for the monolithic Oldroyd-B Jacobian on a periodic box.
+"""A compact sparsity pattern for the monolithic Oldroyd-B Jacobian (periodic box or not).
 
 dolfinx and dolfinx_mpc couple every dof of a cell to every other dof of the cell, whatever the
 form. On the mixed (u, p, G, Psi) space (94 dofs a cell) most of those pairs are zero for every
@@ -15,6 +15,7 @@ form as it is written) and the cell-dof incidence with slaves replaced by their 
 sparse products per row component (scipy). The matrix keeps the diagonal of every row (slave
 rows get dolfinx_mpc's 1, Dirichlet rows their diagonal value) and drops, without error, the
 zero values that assembly adds outside the pattern (``MAT_NEW_NONZERO_LOCATIONS`` false).
+On the same array: 132 entries a row instead of 345. One rank only (``compact_matrix``).
 """
 from __future__ import annotations
 
