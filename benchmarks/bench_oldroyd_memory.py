@@ -52,9 +52,9 @@ MB = 1e6
 VARIANTS = {
     "before": {"pattern": "dolfinx", "pc": "fieldsplit", "petsc": {"ksp_gmres_restart": 200}},
     "default": {"pattern": "compact", "pc": "python", "petsc": {}},
-    "compact_restart30_fieldsplit": {"pattern": "compact", "pc": "fieldsplit", "petsc": {}},
-    "compact_restart200": {"pattern": "compact", "pc": "fieldsplit", "petsc": {"ksp_gmres_restart": 200}},
-    "compact_restart60": {"pattern": "compact", "pc": "python", "petsc": {"ksp_gmres_restart": 60}},
+    "compact_restart30": {"pattern": "compact", "pc": "python", "petsc": {"ksp_gmres_restart": 30}},
+    "compact_restart30_fieldsplit": {"pattern": "compact", "pc": "fieldsplit",
+                                     "petsc": {"ksp_gmres_restart": 30}},
 }
 
 

@@ -206,14 +206,15 @@ class ViscoelasticLinearSettings:
     method : "mumps" (direct) or "fieldsplit" (FGMRES with the block preconditioner above)
     rtol, atol : FGMRES tolerances on the unpreconditioned residual (right preconditioning)
     max_it : FGMRES iteration limit (reaching it is a divergence); restart : FGMRES restart length
-        (FGMRES keeps 2 restart vectors of full length: 200 was 3.2 kB an unknown, 30 is 0.48 kB;
-        benchmarks/oldroyd_memory.md)
+        (FGMRES keeps 2 restart vectors of full length: 200 was 3.2 kB an unknown, 100 is 1.6 kB;
+        30 (0.48 kB) cost 24% more Krylov iterations at Wi 1 and lost steady Newton at Wi 4 on
+        the simple cubic cell within 400 iterations; benchmarks/oldroyd_memory.md)
     """
     method: str = "mumps"
     rtol: float = 1e-8
     atol: float = 1e-14
     max_it: int = 400
-    restart: int = 30
+    restart: int = 100
 
     def __post_init__(self):
         if self.method not in VISCOELASTIC_METHODS:

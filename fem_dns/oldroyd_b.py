@@ -27,8 +27,8 @@ Case options, table ``[oldroyd_b]`` (all optional):
                       more is taken as too long
     krylov_max_iterations  FGMRES iteration limit of the fieldsplit solver (default 400); a solve
                       that reaches it fails the Newton solve it belongs to (which then falls back)
-    krylov_restart    FGMRES restart length (default 30): FGMRES keeps 2 vectors of full length
-                      per iteration of a cycle, so 8 x 2 x restart bytes an unknown
+    krylov_restart    FGMRES restart length (default 100): FGMRES keeps 2 vectors of full length
+                      per iteration of a cycle, so up to 8 x 2 x restart bytes an unknown
     linear_solver     "fieldsplit" (default: FGMRES + block preconditioner) or "mumps"
                       (``linear_solvers.viscoelastic_ksp``; MUMPS took 35-55 s per factorisation of a
                       15k-unknown simple cubic cell here, the fieldsplit solve 1.7 s)

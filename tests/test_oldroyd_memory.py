@@ -103,7 +103,7 @@ def test_fgmres_restart_is_the_default_setting(solver):
     W = newton.state.function_space
     ksp = viscoelastic_ksp(newton.A, settings, _field_index_sets(W, newton.mpc.function_space))
     assert ksp.getType() == "fgmres"
-    assert _gmres_restart(ksp) == settings.restart == ViscoelasticLinearSettings.restart == 30
+    assert _gmres_restart(ksp) == settings.restart == ViscoelasticLinearSettings.restart == 100
     ksp.destroy()
 
 
@@ -114,3 +114,41 @@ def _gmres_restart(ksp) -> int:
     assert petsc.KSPGMRESGetRestart(ctypes.c_void_p(ksp.handle), restart.ctypes.data_as(ctypes.c_void_p)) == 0
     return int(restart[0])
 
+
+
+@pytest.mark.verification
+def test_block_gauss_seidel_is_petsc_multiplicative_fieldsplit(solver):
+    """BlockGaussSeidel is PCFIELDSPLIT's multiplicative sweep without its row-block copies: the
+    same FGMRES iterations and solution on one Newton system (Wi = 0.5, initial state)."""
+    newton = solver.newton
+    solver.system.params.Wi.value = 0.5
+    solver.system.params.inv_dt.value = 0.0
+    newton.impose_boundary_values()
+    newton.residual_norm()  # b = F(w)
+    newton.A.zeroEntries()
+    newton._assemble_matrix(newton.A)
+    newton.A.assemble()
+    W = newton.state.function_space
+    fields = _field_index_sets(W, newton.mpc.function_space)
+    settings = ViscoelasticLinearSettings(method="fieldsplit")
+    solutions, iterations = [], []
+    for outer in ("python", "fieldsplit"):
+        ksp = viscoelastic_ksp(newton.A, settings, fields)
+        pc = ksp.getPC()
+        assert pc.getType() == "python"
+        if outer == "fieldsplit":
+            splits = pc.getPythonContext().splits
+            pc.setType("fieldsplit")
+            pc.setFieldSplitType(PETSc.PC.CompositeType.MULTIPLICATIVE)
+            pc.setFieldSplitIS(*splits)
+            ksp.setFromOptions()
+        x = newton.b.duplicate()
+        ksp.solve(newton.b, x)
+        assert ksp.getConvergedReason() > 0
+        iterations.append(ksp.getIterationNumber())
+        solutions.append(x)
+        ksp.destroy()
+    assert iterations[0] == iterations[1] > 10
+    difference = solutions[0].copy()
+    difference.axpy(-1.0, solutions[1])
+    assert difference.norm() <= 1e-10 * solutions[1].norm()
