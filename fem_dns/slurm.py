@@ -93,7 +93,9 @@ RESOURCES = {
     "oldroyd_b": ModelResources(
         unknowns_per_fluid_volume=((0.22, 106930 / _V_FLUID_4), (0.3, 65878 / _V_FLUID_4),
                                    (0.4, 47808 / _V_FLUID_4)),
-        bytes_per_unknown=1.68e9 / 106930,              # 1.68 GB peak at 107k unknowns (~15.7 kB)
+        # 1.68 GB peak at 107k unknowns (~15.7 kB). Kept after issue 18's cut (779 MB there, 7.3 kB,
+        # benchmarks/oldroyd_memory.md): the compact pattern serves one rank only, and array tasks run on N
+        bytes_per_unknown=1.68e9 / 106930,
         seconds_per_unknown=1734 / 4 / 106930,          # 1734 s for the 4 Wi steps to Wi 2
         unknowns_per_vertex=36.0,                       # NOTES.md session 5
         bytes_per_rank=350e6,                           # 11.6k-unknown cell: 338 MiB on 1 rank, 685 on 2
