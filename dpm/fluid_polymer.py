@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+_ROWS, _COLS = (np.array(c) for c in zip(*PAIRS))   # (i, j) of each packed component
 
 
 def _ghosted(field, axis, grid, kinds, low_value, high_value):
@@ -84,11 +85,6 @@ def _full(tau):
     return tau[..., _FULL]
 
 
-def _packed(t):
-    rows, cols = zip(*PAIRS)
-    return t[..., rows, cols]
-
-
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _minmod(a, b):
     """The argument nearer zero if both have one sign, else 0."""
@@ -131,8 +127,7 @@ def _advance_cells(tau, u0, u1, u2, grad, shape, spacing, periodic, inflow, lam,
     Each face's upwind flux is computed once and given to the cells on both sides."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     strides = np.array([ny * nz, nz, 1])
-    rows = np.array([0, 1, 2, 0, 0, 1])
-    cols = np.array([0, 1, 2, 1, 2, 2])
+    rows, cols = _ROWS, _COLS
     n_cells = tau.shape[0]
     rate = np.empty((n_cells, 6))      # d tau / dt from advection, Pa/s
     div_u = np.empty(n_cells)
