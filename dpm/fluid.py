@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from dpm.fluid_krylov import LSCPreconditioner, band_order, fgmres
+from dpm.fluid_krylov import BandOrders, LSCPreconditioner, band_order, fgmres
 from dpm.fluid_lattice import Lattice, lattices
 from dpm.fluid_polymer import advance_polymer_stress, polymer_force
 from dpm.grid import Grid
@@ -358,6 +358,23 @@ class SaddlePointSystem:
         rows.append(sum(self.flux(c, u[c]) for c in range(3)) + np.where(self.pinned, p, 0.0))
         return np.concatenate(rows)
 
+    def row_scale(self) -> np.ndarray:
+        """Per row, the factor that puts its residual in m/s: 1 / diag(A_c) on the free momentum rows
+        (N -> m/s), 1 / (a cell's mean face area, V^(2/3)) on the continuity rows (m^3/s -> m/s), 1 on
+        prescribed velocities (m/s) and pinned pressures. The solvers' tolerance applies to the scaled
+        residual: unscaled, the inflow rows (m/s) dominate ||b|| so much that a solve could meet its
+        rtol with the continuity rows (~1e-10 m^3/s) not converged at all (a divergence of 0.3-0.8 1/s
+        on the channel, which then blew up)."""
+        scale = []
+        for c, fixed in enumerate(self.fixed):
+            diagonal = self.viscous[c].diagonal() + self.mass[c]
+            if self.drag[c] is not None:
+                diagonal = diagonal + self.drag[c].diagonal()
+            scale.append(np.where(fixed, 1.0, 1.0 / np.where(fixed, 1.0, diagonal)))
+        area = self.operators.cell_volume ** (2.0 / 3.0)
+        scale.append(np.where(self.pinned, 1.0, 1.0 / area))
+        return np.concatenate(scale)
+
     def momentum_matrix(self, c: int) -> sp.csr_matrix:
         """A_c as a sparse matrix."""
         a = self.viscous[c] + sp.diags(self.mass[c])
@@ -409,7 +426,8 @@ class FluidSolver:
         Linear solver (module docstring); ``auto``: direct up to ``direct_limit`` unknowns, then
         ``lsc`` if the grid is narrow enough (``band_limit``), else fieldsplit.
     rtol : float
-        Relative residual ||A x - b|| / ||b|| the solve must reach.
+        Relative residual ||S (A x - b)|| / ||S b|| the solve must reach, S the row scaling that puts
+        every row in m/s (:meth:`SaddlePointSystem.row_scale`).
     max_iterations : int
         FGMRES iterations (or LU refinement sweeps) allowed before the solve is declared failed.
     direct_limit : int
@@ -451,6 +469,7 @@ class FluidSolver:
         self._rebuild_every_step = False
         self._preconditioner = None          # a PETSc KSP (fieldsplit) or an LSCPreconditioner
         self._preconditioner_for = None      # (method, unknowns) it was built for
+        self._band_orders = None             # the lsc factors' orderings, made at the first lsc build
         self._operators = _StaticOperators(problem)
         self._viscous = [ViscousOperator(problem, lat) for lat in problem.face_lattices]
 
@@ -491,7 +510,8 @@ class FluidSolver:
         system = self._assemble(state, dt, eps_c, eps_f, coupling, forces)
         method = self.resolved_method(system.size)
         if method == "direct":
-            solution, residual, iterations = self._solve_direct(system.matrix(), system.rhs)
+            scale = system.row_scale()
+            solution, residual, iterations = self._solve_direct(sp.diags(scale) @ system.matrix(), scale * system.rhs)
         else:
             guess = np.concatenate(state.velocity + [state.pressure])   # warm start from the last step
             step_index = int(round((state.time + dt) / dt)) if np.isfinite(dt) else 1
@@ -607,10 +627,14 @@ class FluidSolver:
         fresh = scheduled or self._rebuild_every_step
         if fresh:
             self._preconditioner = None     # the old factors go before the new ones are made
-            self._preconditioner = LSCPreconditioner(system, reorder=self._operators.pressure_banding()[0])
+            if self._band_orders is None:
+                self._band_orders = BandOrders(self.problem, self._operators, self._operators.pressure_banding()[0])
+            self._preconditioner = LSCPreconditioner(system, self._band_orders)
             self._preconditioner_for = ("lsc", system.size)
-        solution, residual, iterations = fgmres(system.matvec, system.rhs, guess, self._preconditioner, self.rtol,
-                                                self.max_iterations)
+        scale = system.row_scale()
+        preconditioner = self._preconditioner
+        solution, residual, iterations = fgmres(lambda x: scale * system.matvec(x), scale * system.rhs, guess,
+                                                lambda r: preconditioner(r / scale), self.rtol, self.max_iterations)
         if not fresh and iterations > self.rebuild_iterations:
             self._rebuild_every_step = True
         if residual > self.rtol:
@@ -621,8 +645,9 @@ class FluidSolver:
     def _solve_fieldsplit(self, system, guess, step_index):
         from petsc4py import PETSc
 
-        matrix = system.matrix().tocsr()
-        rhs = system.rhs
+        scale = system.row_scale()
+        matrix = (sp.diags(scale) @ system.matrix()).tocsr()
+        rhs = scale * system.rhs
         comm = PETSc.COMM_SELF
         A = PETSc.Mat().createAIJ(size=matrix.shape, csr=(matrix.indptr.astype(PETSc.IntType),
                                                           matrix.indices.astype(PETSc.IntType), matrix.data), comm=comm)
@@ -687,6 +712,7 @@ class _StaticOperators:
         self.gradient, self.gradient_const, self.divergence = [], [], []
         self.fixed, self.fixed_value = [], []
         self.node_volume = [lat.node_volume.reshape(-1) for lat in problem.face_lattices]
+        self.cell_volume = problem.grid.cell_volume
         G = np.asarray(problem.mean_pressure_gradient, float)
         solid_cells = problem.solid_mask(problem.cell_lattice)
         for c, lat in enumerate(problem.face_lattices):

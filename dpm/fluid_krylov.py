@@ -25,11 +25,15 @@ converges to the true residual asked for.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+
+_JIT = dict(cache=True, error_model="numpy")
 
 
 def band_order(matrix, reorder: bool):
@@ -51,15 +55,96 @@ def band_order(matrix, reorder: bool):
     return order, int(np.abs(at[pattern.row] - at[pattern.col]).max(initial=0))
 
 
+def band_positions(keep: np.ndarray, order) -> np.ndarray:
+    """Row of every unknown in the banded factor: -1 where ``keep`` is False, else its place among
+    the kept unknowns, in ``order`` (a permutation of the kept ones, None: as given)."""
+    position = np.full(keep.size, -1, np.int64)
+    kept = np.flatnonzero(keep)
+    position[kept if order is None else kept[order]] = np.arange(kept.size)
+    return position
+
+
+@numba.njit(**_JIT)
+def _csr_bandwidth(indptr, indices, position):
+    """max |position[row] - position[col]| over the entries between kept unknowns."""
+    kd = 0
+    for r in range(indptr.size - 1):
+        pr = position[r]
+        if pr < 0:
+            continue
+        for k in range(indptr[r], indptr[r + 1]):
+            pc = position[indices[k]]
+            if pc >= 0 and abs(pr - pc) > kd:
+                kd = abs(pr - pc)
+    return kd
+
+
+@numba.njit(**_JIT)
+def _add_csr_to_band(indptr, indices, data, position, band):
+    """band += the lower triangle of a symmetric CSR matrix, on the kept unknowns (LAPACK lower band
+    storage: entry (i, j), i >= j, at band[i - j, j])."""
+    for r in range(indptr.size - 1):
+        pr = position[r]
+        if pr < 0:
+            continue
+        for k in range(indptr[r], indptr[r + 1]):
+            pc = position[indices[k]]
+            if 0 <= pc <= pr:
+                band[pr - pc, pc] += data[k]
+
+
+@numba.njit(**_JIT)
+def _add_commutator_laplacian(dt_ptr, dt_idx, dt_val, s, g_ptr, g_idx, g_val, diag, w_ptr, w_idx, w_val, position,
+                              band):
+    """band += the symmetric part of -Div diag(s) (diag(``diag``) + C) G of one face lattice, in lower
+    band storage over the kept cells. Div^T and G (faces x cells) and C (faces x faces, or no rows)
+    are given as CSR arrays."""
+    for f in range(dt_ptr.size - 1):
+        if s[f] == 0.0:
+            continue
+        weights = w_ptr[f + 1] - w_ptr[f] if w_ptr.size > 1 else 0
+        for k in range(dt_ptr[f], dt_ptr[f + 1]):
+            pa = position[dt_idx[k]]
+            if pa < 0:
+                continue
+            left = -dt_val[k] * s[f]
+            for m in range(-1, weights):     # W[f, g] over g: the diagonal (m = -1), then C's row f
+                if m < 0:
+                    g, w = f, diag[f]
+                else:
+                    g, w = w_idx[w_ptr[f] + m], w_val[w_ptr[f] + m]
+                for j in range(g_ptr[g], g_ptr[g + 1]):
+                    pb = position[g_idx[j]]
+                    if pb >= 0:
+                        band[abs(pa - pb), min(pa, pb)] += left * w * g_val[j] * (1.0 if pa == pb else 0.5)
+
+
+def neighbour_graph(shape, periodic) -> sp.csr_matrix:
+    """Nodes of a lattice within one node of each other along every axis (the 27-point
+    neighbourhood, wrapping along periodic axes), as a sparse pattern."""
+    n = int(np.prod(shape))
+    index = np.arange(n).reshape(shape)
+    graph = sp.identity(n, format="csr")
+    for d in range(3):
+        if shape[d] < 2:
+            continue
+        lo, hi = index, np.roll(index, -1, axis=d)
+        if not periodic[d]:
+            lo, hi = (np.take(a, np.arange(shape[d] - 1), axis=d) for a in (lo, hi))
+        step = sp.csr_matrix((np.ones(lo.size), (lo.ravel(), hi.ravel())), shape=(n, n))
+        graph = graph @ (sp.identity(n) + step + step.T)
+    return graph.tocsr()
+
+
 class BandedCholesky:
-    """Cholesky factor of a sparse symmetric positive definite matrix in LAPACK band storage.
+    """Cholesky factor of a symmetric positive definite matrix in LAPACK lower band storage.
 
     Parameters
     ----------
-    matrix : sparse (n, n)
-        Symmetric positive definite.
-    reorder : bool
-        Band it in reverse Cuthill-McKee order rather than as given (:func:`band_order`).
+    band : (kd + 1, n)
+        The matrix's lower band (entry (i, j), i >= j, at band[i - j, j]); overwritten.
+    order : ndarray or None
+        order[i] is the unknown placed i-th in ``band`` (None: as given).
 
     Raises
     ------
@@ -67,20 +152,21 @@ class BandedCholesky:
         The matrix is not positive definite.
     """
 
-    def __init__(self, matrix, reorder: bool = False):
-        self.order, self.bandwidth = band_order(matrix, reorder)
-        lower = sp.tril(matrix).tocoo()
-        row, col = lower.row, lower.col
-        if self.order is not None:
-            at = np.argsort(self.order)
-            row, col = at[row], at[col]
-            upper = row < col      # an entry of the lower triangle that the ordering moved above the diagonal
-            row[upper], col[upper] = col[upper], row[upper]
-        band = np.zeros((self.bandwidth + 1, matrix.shape[0]))
-        band[row - col, col] = lower.data
+    def __init__(self, band: np.ndarray, order=None):
+        self.order, self.bandwidth = order, band.shape[0] - 1
         self.factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"banded Cholesky: leading minor {info} is not positive definite")
+
+    @classmethod
+    def of_matrix(cls, matrix, reorder: bool = False) -> "BandedCholesky":
+        """The factor of a sparse symmetric positive definite matrix, banded as given or in reverse
+        Cuthill-McKee order (:func:`band_order`)."""
+        order, bandwidth = band_order(matrix, reorder)
+        m = sp.csr_matrix(matrix)
+        band = np.zeros((bandwidth + 1, m.shape[0]))
+        _add_csr_to_band(m.indptr, m.indices, m.data, band_positions(np.ones(m.shape[0], bool), order), band)
+        return cls(band, order)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """x with matrix @ x = rhs."""
@@ -92,44 +178,96 @@ class BandedCholesky:
         return out
 
 
+def _csr(matrix):
+    """(indptr, indices, data) of a sparse matrix in canonical CSR form (sorted, no duplicates), as
+    the kernels take them. Canonical first: scipy sorts a matrix's arrays in place on first use (in
+    abs() or a product, say), which would leave copied int64 indices out of step with shared data."""
+    m = sp.csr_matrix(matrix)
+    m.sum_duplicates()
+    return m.indptr.astype(np.int64), m.indices.astype(np.int64), m.data
+
+
+_NO_WEIGHT = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
+
+
+class BandOrders:
+    """Where each unknown sits in the lsc factors of one fluid problem, and the factors' bandwidths,
+    fixed for the run so that a build depends only on the step's system. The order is the lattice's,
+    or reverse Cuthill-McKee of each lattice's 27-point neighbour graph; the bandwidths are those of
+    the widest couplings the terms can make: 27 points for the viscous and drag terms, Div N G for the
+    commutator Laplacian (N the face lattices' 27-point graphs, through the pressure weight C).
+
+    Parameters
+    ----------
+    problem : dpm.fluid.FluidProblem
+    operators : dpm.fluid._StaticOperators
+    reorder : bool
+    """
+
+    def __init__(self, problem, operators, reorder: bool):
+        self.divergence_t = [_csr(div.T) for div in operators.divergence]
+        self.gradient = [_csr(g) for g in operators.gradient]
+        self.positions, self.bandwidths = [], []
+        graphs = [neighbour_graph(lat.shape, problem.grid.periodic) for lat in problem.face_lattices]
+        graphs.append(sum(abs(div) @ g @ abs(grad) for div, g, grad in
+                          zip(operators.divergence, graphs, operators.gradient)).tocsr())
+        for graph, keep in zip(graphs, [~f for f in operators.fixed] + [~operators.pinned]):
+            order = None
+            if reorder:
+                kept = np.flatnonzero(keep)
+                order = reverse_cuthill_mckee(graph[kept][:, kept], symmetric_mode=True)
+            position = band_positions(keep, order)
+            self.positions.append((position, order))
+            self.bandwidths.append(_csr_bandwidth(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                                  position))
+
+
 class LSCPreconditioner:
     """The block-triangular preconditioner of the module docstring, built from one step's system.
 
     Prescribed velocities and pinned pressures are unknowns whose rows are identities: the
-    preconditioner returns them unchanged and factors only the rest.
+    preconditioner returns them unchanged and factors only the rest. The banded factors are filled
+    straight from the system's parts (viscous, mass, drag, pressure weight), without forming A_c or L.
 
     Parameters
     ----------
     system : dpm.fluid.SaddlePointSystem
-    reorder : bool
-        Band the factors in reverse Cuthill-McKee order (:func:`band_order`).
+    orders : BandOrders
     """
 
-    def __init__(self, system, reorder: bool = False):
+    def __init__(self, system, orders: BandOrders):
         self.system = system
-        self.free, self.to_fixed, self.velocity, self.inverse_diagonal = [], [], [], []
+        self.free, self.velocity, self.inverse_diagonal = [], [], []
         for c, fixed in enumerate(system.fixed):
-            A = system.momentum_matrix(c)
+            position, order = orders.positions[c]
+            band = np.zeros((orders.bandwidths[c] + 1, fixed.size - fixed.sum()))
+            for part in [system.viscous[c]] + ([] if system.drag[c] is None else [system.drag[c]]):
+                _add_csr_to_band(*_csr(part), position, band)
             free = np.flatnonzero(~fixed)
-            rows = A[free]
+            band[0, position[free]] += system.mass[c][free]
+            diagonal = np.ones(fixed.size)
+            diagonal[free] = band[0, position[free]]
             self.free.append(free)
-            self.to_fixed.append(rows[:, fixed])
-            self.velocity.append(BandedCholesky(rows[:, free], reorder))
-            self.inverse_diagonal.append(1.0 / A.diagonal())
+            self.inverse_diagonal.append(1.0 / diagonal)
+            self.velocity.append(BandedCholesky(band, order))
+        position, order = orders.positions[3]
+        band = np.zeros((orders.bandwidths[3] + 1, int(np.count_nonzero(position >= 0))))
+        for c, fixed in enumerate(system.fixed):
+            eps = system.eps[c]
+            s = np.where(fixed, 0.0, eps * self.inverse_diagonal[c])
+            weight = _NO_WEIGHT if system.particle_weight[c] is None else _csr(system.particle_weight[c])
+            _add_commutator_laplacian(*orders.divergence_t[c], s, *orders.gradient[c],
+                                      eps * system.operators.node_volume[c], *weight, position, band)
         self.free_cells = np.flatnonzero(~system.pinned)
-        B, D = system.pressure_blocks()
-        L = -sum(d @ sp.diags(q) @ b for d, q, b in zip(D, self.inverse_diagonal, B))
-        L = L.tocsr()[self.free_cells][:, self.free_cells]
-        self.laplacian = BandedCholesky(0.5 * (L + L.T), reorder)
+        self.laplacian = BandedCholesky(band, order)
 
     def velocity_solve(self, c: int, r: np.ndarray) -> np.ndarray:
         """A_c^-1 r: prescribed values as they are, the free nodes from the Cholesky factor."""
-        x = r.copy()
-        fixed = self.system.fixed[c]
-        free = self.free[c]
-        x[free] = self.velocity[c].solve(r[free] - self.to_fixed[c] @ r[fixed])
+        fixed, free = self.system.fixed[c], self.free[c]
+        x = np.where(fixed, r, 0.0)
+        known = self.system.momentum(c, x)      # A_c x: the prescribed values' pull on the free rows
+        x[free] = self.velocity[c].solve(r[free] - known[free])
         return x
-
     def schur_solve(self, r: np.ndarray) -> np.ndarray:
         """The least-squares commutator S^-1 r on the free cells; pinned cells keep r."""
         s, free = self.system, self.free_cells

@@ -6,7 +6,7 @@ import scipy.sparse as sp
 
 from dpm.coupling import ParticleGrid, Stencil, implicit_coupling
 from dpm.fluid import Boundary, FluidProblem, FluidProperties, FluidSolver, FluidState, ViscousOperator
-from dpm.fluid_krylov import BandedCholesky, fgmres
+from dpm.fluid_krylov import BandedCholesky, BandOrders, LSCPreconditioner, fgmres
 from dpm.grid import Grid
 from dpm.scene import annulus_solid
 
@@ -117,10 +117,11 @@ def test_block_system_is_the_assembled_matrix():
 
 @pytest.mark.unit
 def test_lsc_matches_the_direct_solve_and_a_reused_preconditioner_meets_the_tolerance():
-    # rtol is relative to ||b||, which the inflow rows (m/s) dominate: 1e-12 leaves the momentum and
-    # continuity rows (N, m^3/s) accurate to ~1e-6 of the velocities (1e-8, the scenes' value, to ~1%)
+    # rtol applies to the residual with every row in m/s (SaddlePointSystem.row_scale), so the scenes'
+    # 1e-8 must give every velocity and the pressure to 1e-5 of their largest value (unscaled, the
+    # inflow rows dominated ||b|| and 1e-8 left ~1% in the cross-stream velocity)
     problem = channel()
-    rtol = 1e-12
+    rtol = 1e-8
     lsc = FluidSolver(problem, method="lsc", rtol=rtol, preconditioner_reuse=3)
     direct = FluidSolver(problem, method="direct", direct_limit=10 ** 6)
     state = FluidState.at_rest(problem)
@@ -134,11 +135,44 @@ def test_lsc_matches_the_direct_solve_and_a_reused_preconditioner_meets_the_tole
         for a, b in zip(new.velocity + [new.pressure], exact.velocity + [exact.pressure]):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * np.abs(b).max())
         state = exact
-    # a fresh preconditioner: a handful of iterations from rest; reused on a new bed (every parcel
-    # moved) it still converges, in more
-    assert iterations[0] <= 6, iterations
+    # a fresh preconditioner: a handful of iterations from rest (8 measured with the scaled residual,
+    # which counts the continuity rows; 4-6 before, when ||b|| left them out); reused on a new bed
+    # (every parcel moved) it still converges, in more
+    assert iterations[0] <= 10, iterations
     assert max(iterations[1:]) <= 40, iterations
     assert lsc._preconditioner_for == ("lsc", report.unknowns)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("periodic", [(False, False, False), (True, False, False)])
+def test_band_filled_factors_are_the_definitions(periodic):
+    # the factors are filled straight from the system's parts: they must be A_c on the free nodes and
+    # the symmetric part of L = -sum_c D_c Q_c^-1 B_c (module docstring) on the free cells, assembled
+    # here as sparse matrices, in lattice order and in the reverse Cuthill-McKee order of a periodic grid
+    grid = Grid.from_box((0, 0, 0), (8 * 5e-4, 1e-3, 3e-3), (8, 4, 6), periodic)
+    boundaries = {} if periodic[0] else {"x-": Boundary("inflow", flow_rate=Q), "x+": Boundary("outflow")}
+    problem = FluidProblem(grid, FluidProperties(RHO, ETA), boundaries=boundaries)
+    solver = FluidSolver(problem, method="lsc")
+    eps_c, eps_f, coupling = particle_step(problem, 5)
+    system = solver._assemble(FluidState.at_rest(problem), 0.1, eps_c, solver._inflow_porosity(eps_f), coupling,
+                              [np.zeros(l.size) for l in problem.face_lattices])
+    orders = BandOrders(problem, solver._operators, reorder=periodic[0])
+    pre = LSCPreconditioner(system, orders)
+    assert (pre.laplacian.order is not None) == periodic[0]
+    rng = np.random.default_rng(6)
+    A = [system.momentum_matrix(c) for c in range(3)]
+    for c in range(3):
+        free = np.flatnonzero(~system.fixed[c])
+        A_ff = A[c][free][:, free]
+        x = rng.standard_normal(free.size)
+        np.testing.assert_allclose(pre.velocity[c].solve(A_ff @ x), x, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(pre.inverse_diagonal[c], 1.0 / A[c].diagonal(), rtol=1e-14, atol=0)
+    B, D = system.pressure_blocks()
+    L = -sum(d @ sp.diags(1.0 / a.diagonal()) @ b for d, a, b in zip(D, A, B))
+    cells = np.flatnonzero(~system.pinned)
+    L = (0.5 * (L + L.T)).tocsr()[cells][:, cells]
+    x = rng.standard_normal(cells.size)
+    np.testing.assert_allclose(pre.laplacian.solve(L @ x), x, rtol=1e-9, atol=0)
 
 
 @pytest.mark.unit
@@ -163,17 +197,17 @@ def test_banded_cholesky_takes_the_narrower_order():
     laplacian = sp.diags([-np.ones(n - 1), 2.01 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]).tocsr()
     rng = np.random.default_rng(0)
     x = rng.standard_normal(n)
-    natural = BandedCholesky(laplacian)
+    natural = BandedCholesky.of_matrix(laplacian)
     assert natural.bandwidth == 1 and natural.order is None
     np.testing.assert_allclose(natural.solve(laplacian @ x), x, rtol=1e-10)
     shuffle = rng.permutation(n)
     shuffled = laplacian[shuffle][:, shuffle]          # band lost in the given order, found by RCM
-    assert BandedCholesky(shuffled).bandwidth > 300
-    factor = BandedCholesky(shuffled, reorder=True)
+    assert BandedCholesky.of_matrix(shuffled).bandwidth > 300
+    factor = BandedCholesky.of_matrix(shuffled, reorder=True)
     assert factor.bandwidth == 1
     np.testing.assert_allclose(factor.solve(shuffled @ x), x, rtol=1e-10)
     with pytest.raises(np.linalg.LinAlgError):
-        BandedCholesky(-laplacian)
+        BandedCholesky.of_matrix(-laplacian)
 
 
 @pytest.mark.unit
