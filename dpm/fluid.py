@@ -440,9 +440,8 @@ class FluidSolver:
         (the matrix changes a little every step as the particles move); FGMRES starts from the last step.
     rebuild_iterations : int
         After a solve with a reused lsc preconditioner that took more FGMRES iterations than this,
-        lsc rebuilds it every step until the next scheduled build. On the channel a fresh one takes
-        2-5 iterations; one 100 steps old 5-9 while the bed is dilute (t < 80 s), but once it forms
-        (t = 84 s on) one a single step old takes 24-49, and a build costs 5-10 iterations. The
+        lsc rebuilds it every step until the next scheduled build. On the channel to t = 85 s a fresh
+        one takes 7-8 iterations and one 100 steps old 7-13 (the residual scaled to m/s). The
         decision depends only on the history since the last scheduled build, so a resumed run still
         repeats the straight one.
     """
