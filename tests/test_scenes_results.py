@@ -1,0 +1,90 @@
+"""benchmarks/scenes_results.py: the results page reads tiny runs with VTK output, and what it
+reports is what dpm measured on the same states."""
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dpm.cli import main as dpm_settle
+from dpm.diagnostics import section_porosity
+from dpm.grid import Grid
+
+from test_dpm_scene import scene_copy
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "scenes_results.py"
+spec = importlib.util.spec_from_file_location("scenes_results", SCRIPT)
+scenes_results = sys.modules["scenes_results"] = importlib.util.module_from_spec(spec)   # dataclasses look it up
+spec.loader.exec_module(scenes_results)
+
+
+@pytest.fixture(scope="module")
+def channel_run(tmp_path_factory):
+    """channel_stop_short with VTK: inflow stops at 20 s, the run ends once the bed is at rest."""
+    tmp = tmp_path_factory.mktemp("channel")
+    scene = scene_copy(tmp, "channel_stop_short", {"figures = false": "figures = false\nvtk = true"})
+    assert dpm_settle(["run", str(scene), "--out", str(tmp / "run"), "--quiet"]) == 0
+    return tmp / "run"
+
+
+@pytest.mark.unit
+def test_channel_page_and_figures_are_written(channel_run, tmp_path):
+    assert scenes_results.main([str(channel_run), "--out", str(tmp_path)]) == 0
+    for name in ("scenes_channel_porosity_yz", "scenes_channel_eps_bar", "scenes_channel_h_along_x"):
+        png = tmp_path / f"{name}.png"
+        assert png.stat().st_size < 300e3
+    page = (tmp_path / "scenes.md").read_text()
+    assert "channel_stop_short" in page and "| 0 | 4.5 | **not run** |" in page   # no fake seed-scene numbers
+
+
+@pytest.mark.unit
+def test_channel_bed_heights_read_from_vtk_are_dpm_s(channel_run):
+    # h(x) from the VTK state at the flow stop and h0(x) from the last one are result.json's bed
+    # record (computed by dpm on the solver's arrays): the frames, their cell order and the levels
+    # are read right. 1e-7 m leaves room for the files' 9 significant digits (a cell is 125 um).
+    result = json.loads((channel_run / "result.json").read_text())
+    run = scenes_results.Run.load(channel_run)
+    summary = scenes_results.channel_summary(run)
+    assert summary["h_time"] == pytest.approx(result["stop"]["flow_stop_time_s"])
+    assert summary["h0_time"] == pytest.approx(result["final_time_s"])
+    bed = result["bed"]
+    assert np.max(bed["h_m"]) > 1e-4 and np.max(bed["h0_m"]) > 1e-4        # a bed to measure
+    np.testing.assert_allclose(summary["x"], bed["x_m"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(summary["h_x"], bed["h_m"], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(summary["h0_x"], bed["h0_m"], rtol=0, atol=1e-7)
+    # eps_bar(z) at the station of the final state, against dpm.diagnostics on fields.npz
+    with np.load(channel_run / "fields.npz") as f:
+        porosity = f["porosity"]
+    d = run.scene["domain"]
+    grid = Grid.from_box(d["lower"], d["upper"], d["cells"])
+    expected = section_porosity(grid, porosity.reshape(-1), scenes_results.station(run), scenes_results.window(run))
+    _, eps_bar = scenes_results.eps_bar(run, summary["states"]["rest"])
+    np.testing.assert_allclose(eps_bar, expected, rtol=0, atol=1e-8)
+    assert eps_bar[0] < summary["level"]                                   # a bed at the station
+
+
+@pytest.mark.unit
+def test_annulus_bed_read_from_vtk_is_dpm_s(tmp_path):
+    # before t/tc = 1.2 the page reads the last state: its bed (dpm.diagnostics.annulus_bed on the
+    # .vtp's parcels) is result.json's, computed on the solver's arrays at the end
+    scene = scene_copy(tmp_path, "annulus_small", {"end = 0.05": "end = 0.02",
+                                                    "checkpoint_every = 20": "checkpoint_every = 20\nvtk = true"})
+    run_dir = tmp_path / "run"
+    assert dpm_settle(["run", str(scene), "--out", str(run_dir), "--quiet"]) == 0
+    assert scenes_results.main([str(run_dir), "--out", str(tmp_path / "page")]) == 0
+    assert (tmp_path / "page" / "scenes_annulus_annulus_small.png").stat().st_size < 300e3
+    result = json.loads((run_dir / "result.json").read_text())
+    summary = scenes_results.annulus_summary(scenes_results.Run.load(run_dir))
+    assert summary["time"] == pytest.approx(result["final_time_s"])
+    assert summary["bed"]["height_m"] == pytest.approx(result["annulus_bed"]["height_m"], abs=1e-9)
+    assert summary["bed"]["packing"] == pytest.approx(result["annulus_bed"]["packing"], rel=1e-6)
+    assert len(summary["particles"]["x"]) == result["particle_counts"]["present"]
+
+
+@pytest.mark.unit
+def test_a_run_without_result_or_scene_is_refused(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    assert scenes_results.main([str(tmp_path / "run"), "--out", str(tmp_path / "page")]) == 2
+    assert "--scene" in capsys.readouterr().err and not (tmp_path / "page").exists()
