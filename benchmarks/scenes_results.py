@@ -58,6 +58,9 @@ SEED_ANNULUS = {"outer_radius": 0.05, "inner_radius": 0.025, "count": 125000}
 SEED_READ_TC = 1.2
 #: the seed gives its channel's h and h0 only as plotted points (Figs. 12(c, d) and 14), in no table or text
 SEED_CHANNEL_NUMBERS = "plotted only (Fig. 12(c), 12(d), 14); no value in the text"
+#: the seed's finest channel mesh, cells along (x, y = W, z = H): M3 of section 5.1 / Table 3 (its
+#: suspension runs' mesh is not stated); its annulus mesh is not stated either
+SEED_CHANNEL_MESH = (10000, 12, 52)
 
 
 # ---------------------------------------------------------------- reading a run
@@ -180,7 +183,12 @@ class Run:
             p = read_particles(self.particles[-1][1])
             return len(p["x"]), float(p["weight"].sum())
         n = self.result["particle_counts"]["present"]
-        return n, n * float(self.scene["particles"]["parcel_weight"])
+        return n, n * self.parcel_weight
+
+    @property
+    def parcel_weight(self) -> float:
+        """Particles per parcel: the injection's, else the initial particles'."""
+        return float((self.scene.get("injection") or self.scene["particles"])["parcel_weight"])
 
 
 # ---------------------------------------------------------------- channel
@@ -338,7 +346,7 @@ def figure_porosity_yz(runs, summaries, out: Path) -> Path:
                 x = read_particles(state.particles)["x"]
                 x = x[np.abs(x[:, 0] - xs) <= 0.5 * w]
                 x = x[:: max(1, len(x) // 3000)]                  # a few thousand dots show the bed
-                ax.plot(x[:, 1] * 1e3, (x[:, 2] - g.origin[2]) * 1e3, ",", color="k", alpha=0.4)
+                ax.plot(x[:, 1] * 1e3, (x[:, 2] - g.origin[2]) * 1e3, ".", ms=1, color="k", alpha=0.5)
             ax.set_aspect("equal")
             ax.set_xlabel("y (mm)", fontsize=8)
             ax.set_ylabel("z (mm)", fontsize=8)
@@ -416,7 +424,7 @@ def figure_annulus(run: Run, s: dict, out: Path) -> Path:
         near = np.abs(p["x"][:, axis] - mid) < pa["diameter"]
         art = ax.scatter(p["x"][near, across] * 1e3, p["x"][near, 2] * 1e3, s=2,
                          c=-scale * p["velocity"][near, 2], **colours)
-        ax.set_title(f"({tag}) parcels within d of the mid-plane, t/tc = {t / s['tc']:.3g}", fontsize=9)
+        ax.set_title(f"({tag}) parcels, t/tc = {t / s['tc']:.3g}", fontsize=9)
     fig.colorbar(art, ax=axes[1], label=r"$-\rho_f (U_z)_p a / \eta_0$")
     if "grid" in s:
         g = s["grid"]
@@ -436,7 +444,7 @@ def figure_annulus(run: Run, s: dict, out: Path) -> Path:
             ax.plot((centre[across] + r * np.cos(angle)) * 1e3, (centre[2] + r * np.sin(angle)) * 1e3, "k", lw=0.8)
         ax.set_aspect("equal")
         ax.set(xlabel="xy"[across] + " (mm)", ylabel="z (mm)")
-    fig.suptitle(f"{_label(run)}", fontsize=10)
+    fig.suptitle(f"{_label(run)}: parcels within d of the mid-plane; fluid on it", fontsize=10)
     fig.tight_layout()
     return _save(fig, out / f"scenes_annulus_{run.name}.png")
 
@@ -566,6 +574,19 @@ def page(runs, channel, annulus, figures, command) -> str:
     lines += ["", "## The seed's trends, point by point", "", "| trend | seed | ours |", "|---|---|---|"]
     for trend, place, verdict in channel_trends(ch_runs, channel) + [annulus_trend(an_runs, annulus)]:
         lines.append(f"| {trend} | {place} | {verdict} |")
+    lines += ["", "## What could set ours apart from the seed's (each run's own record)", "",
+              f"The seed's finest channel mesh has {' x '.join(map(str, SEED_CHANNEL_MESH))} cells along x, W, H "
+              "(M3, section 5.1, Table 3; the mesh of its suspension runs is not stated; its annulus mesh neither). "
+              "The closure (seed Eq. 15) was fitted on phi <= 0.2, Wi <= 4; a bed is denser.", "",
+              "| run | cells (x, y, z) | collisions | parcel weight | drag evaluations beyond the closure's range |",
+              "|---|---|---|---|---|"]
+    for r in runs:
+        drag = (r.result or {}).get("drag", {})
+        beyond = (f"{drag['out_of_range'] / drag['evaluations']:.1%} of {drag['evaluations']:,} "
+                  f"({r.scene['drag']['policy'] or 'file policy'})" if drag.get("evaluations") else "not recorded yet")
+        lines.append(f"| {r.name} | {' x '.join(map(str, r.scene['domain']['cells']))} | "
+                     f"{r.scene['collisions']['model']} | {r.parcel_weight:g} | {beyond} |")
+    lines += ["", "Wall time is result.json's `wall_time_s`: a resumed run's counts its last process only."]
     return "\n".join(lines) + "\n"
 
 

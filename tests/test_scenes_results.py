@@ -88,3 +88,16 @@ def test_a_run_without_result_or_scene_is_refused(tmp_path, capsys):
     (tmp_path / "run").mkdir()
     assert scenes_results.main([str(tmp_path / "run"), "--out", str(tmp_path / "page")]) == 2
     assert "--scene" in capsys.readouterr().err and not (tmp_path / "page").exists()
+
+
+@pytest.mark.unit
+def test_a_run_without_vtk_is_reported_from_its_result(tmp_path):
+    scene = scene_copy(tmp_path, "channel_stop_short")
+    assert dpm_settle(["run", str(scene), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    assert scenes_results.main([str(tmp_path / "run"), "--out", str(tmp_path / "page")]) == 0
+    run = scenes_results.Run.load(tmp_path / "run")
+    summary = scenes_results.channel_summary(run)
+    bed = run.result["bed"]
+    assert summary["states"] == {"flow": None, "rest": None}
+    assert summary["h0"] == pytest.approx(np.interp(scenes_results.station(run), bed["x_m"], bed["h0_m"]))
+    assert f"| {scenes_results._mm(summary['h0'])} |" in (tmp_path / "page" / "scenes.md").read_text()
