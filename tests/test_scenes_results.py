@@ -101,3 +101,44 @@ def test_a_run_without_vtk_is_reported_from_its_result(tmp_path):
     assert summary["states"] == {"flow": None, "rest": None}
     assert summary["h0"] == pytest.approx(np.interp(scenes_results.station(run), bed["x_m"], bed["h0_m"]))
     assert f"| {scenes_results._mm(summary['h0'])} |" in (tmp_path / "page" / "scenes.md").read_text()
+
+
+def _channel(phi, h, h0, slope=1.0):
+    """A finished 1 m seed-channel run at El = 0 with a bed h, h0 (m) at 0.67 m, rising along x by ``slope``."""
+    scene = {"scene": {"name": f"phi{phi}"}, "domain": {"lower": [0, 0, 0], "upper": [1.0, 1e-3, 5e-3]},
+             "injection": {"volume_fraction": phi}, "fluid": {"elasticity_number": 0.0}}
+    run = scenes_results.Run(Path("."), scene, {"stop": {"flow_stop_time_s": 300.0}}, [], [])
+    x = np.linspace(0, 1, 11)
+    profile = 1 + slope * (x - 0.67)
+    return run, {"h": h, "h0": h0, "x": x, "h_x": h * profile, "h0_x": h0 * profile}
+
+
+@pytest.mark.unit
+def test_the_seed_s_channel_trends_are_checked_point_by_point():
+    runs, summaries = zip(_channel(0.025, 1.0e-3, 0.6e-3), _channel(0.05, 1.5e-3, 0.9e-3))
+    verdicts = [v for _, _, v in scenes_results.channel_trends(runs, summaries)]
+    assert len(verdicts) == 2 + 2 * 2 + 2 and all(v.startswith("holds") for v in verdicts)
+    # h falling with phi_i, h0 above h, h0 falling along x: each of those rows says so
+    runs, summaries = zip(_channel(0.025, 1.5e-3, 1.6e-3), _channel(0.05, 1.0e-3, 0.6e-3, slope=-0.5))
+    rows = {t: v for t, _, v in scenes_results.channel_trends(runs, summaries)}
+    assert rows["h rises with phi_i at x = 0.67 L (El = 0)"].startswith("does not hold")
+    assert rows["h0 < h, phi0.025"].startswith("does not hold") and rows["h0 < h, phi0.05"].startswith("holds")
+    assert rows["h0 rises along x (El = 0), phi0.05"].startswith("does not hold")
+    assert rows["h0 rises along x (El = 0), phi0.025"].startswith("holds")
+
+
+@pytest.mark.unit
+def test_the_annulus_elasticity_trend_needs_the_seed_s_annulus_at_1p2_tc():
+    def annulus(el, height_mm, t_over_tc=1.2, count=125000):
+        scene = {"scene": {"name": f"el{el}"}, "fluid": {"elasticity_number": el}, "particles": {"count": count},
+                 "annulus": {"inner_radius": 0.025, "outer_radius": 0.05}}
+        return scenes_results.Run(Path("."), scene, {}, [], []), {"bed": {"height_m": height_mm * 1e-3},
+                                                                  "t_over_tc": t_over_tc}
+
+    def verdict(*pairs):
+        runs, summaries = zip(*pairs)
+        return scenes_results.annulus_trend(runs, summaries)[2]
+    assert verdict(annulus(0.0, 4.4), annulus(5.0, 3.6)).startswith("holds")
+    assert verdict(annulus(0.1, 3.4), annulus(5.0, 3.6)).startswith("does not hold")
+    assert verdict(annulus(0.0, 4.4), annulus(5.0, 3.6, t_over_tc=0.5)).startswith("not checked")
+    assert verdict(annulus(0.0, 4.4, count=2000), annulus(5.0, 3.6, count=2000)).startswith("not checked")
