@@ -23,6 +23,7 @@ spec.loader.exec_module(scenes_results)
 @pytest.fixture(scope="module")
 def channel_run(tmp_path_factory):
     """channel_stop_short with VTK: inflow stops at 20 s, the run ends once the bed is at rest."""
+    pytest.importorskip("pyvista")                  # the script reads VTK with it (the viz extra)
     tmp = tmp_path_factory.mktemp("channel")
     scene = scene_copy(tmp, "channel_stop_short", {"figures = false": "figures = false\nvtk = true"})
     assert dpm_settle(["run", str(scene), "--out", str(tmp / "run"), "--quiet"]) == 0
@@ -69,6 +70,7 @@ def test_channel_bed_heights_read_from_vtk_are_dpm_s(channel_run):
 def test_annulus_bed_read_from_vtk_is_dpm_s(tmp_path):
     # before t/tc = 1.2 the page reads the last state: its bed (dpm.diagnostics.annulus_bed on the
     # .vtp's parcels) is result.json's, computed on the solver's arrays at the end
+    pytest.importorskip("pyvista")
     scene = scene_copy(tmp_path, "annulus_small", {"end = 0.05": "end = 0.02",
                                                     "checkpoint_every = 20": "checkpoint_every = 20\nvtk = true"})
     run_dir = tmp_path / "run"
