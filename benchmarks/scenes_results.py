@@ -379,7 +379,9 @@ def figure_eps_bar(runs, summaries, out: Path) -> Path:
     b.axvline(0.5, color="k", ls=":", lw=0.8)
     b.set(xlabel=r"$\bar\epsilon_f$ at x = 0.67 L", ylabel="z (mm)", xlim=(0.3, 1.02),
           title="(b) eps_bar(z): flow (-), at rest (--); levels (:)")
-    c.set(xlabel=r"$\phi_i$", ylabel="bed height (mm)", xlim=(0, 0.06), title="(c) h (o), h0 (s) at x = 0.67 L, El = 0")
+    phi_max = max([0.05] + [r.phi_i for r in runs if np.isfinite(r.phi_i)])
+    c.set(xlabel=r"$\phi_i$", ylabel="bed height (mm)", xlim=(0, 1.2 * phi_max),
+          title="(c) h (o), h0 (s) at x = 0.67 L, El = 0")
     c.set_ylim(bottom=0)
     d.set(xlabel="x (m)", ylabel="bed height (mm)", title="(d) h (-), h0 (--) along x, El = 0")
     for ax in (b, c, d):
