@@ -5,8 +5,8 @@
 Each RUN_DIR is the ``--out`` folder of a ``dpm-settle run``. Its ``result.json`` gives the scene
 (its name labels the run), the wall time, the particle counts and the stop record; its VTK series
 (``grid.pvd``, ``particles.pvd``, read with pyvista) gives the states under flow and at the end.
-A run still going has no ``result.json``: it is read at its last output step, and ``--scene``
-names its scene file. A run written without ``output.vtk`` is reported from ``result.json`` alone.
+A partial run (still going, or killed) has no ``result.json``: it is read at its last output
+step, and ``--scene`` names its scene file. A run written without ``output.vtk`` is reported from ``result.json`` alone.
 
 Channel runs (no ``[annulus]``), at the station x_s (the run's steady station, default 0.67 of the
 box length: the seed's x = 0.67 m), with dpm.diagnostics' definitions (seed Eq. 20): eps_bar(z)
@@ -121,7 +121,7 @@ class Run:
             from dpm.scene import load_scene
             scene = load_scene(scene_file).values
         else:
-            raise ValueError(f"{path}: no result.json (a run still going?); give its scene file with "
+            raise ValueError(f"{path}: no result.json (a partial run?); give its scene file with "
                              f"--scene {path}=SCENE.toml")
         series = [read_series(path / f) if (path / f).is_file() else [] for f in ("grid.pvd", "particles.pvd")]
         if result is None and not series[0]:
@@ -153,14 +153,14 @@ class Run:
 
     @property
     def time(self) -> float:
-        """The run's last time, s (the end, or the last output step of a run still going)."""
+        """The run's last time, s (the end, or the last output step of a partial run)."""
         if self.result is not None:
             return float(self.result["final_time_s"])
         return self.grids[-1][0]
 
     @property
     def flow_stop(self) -> float | None:
-        """Time (s) the inflow stopped; None if it has not (a run still going: its last checkpoint's)."""
+        """Time (s) the inflow stopped; None if it has not (a partial run: its last checkpoint's)."""
         if self.result is not None:
             return ((self.result.get("stop") or {})).get("flow_stop_time_s")
         checkpoint = self.path / "checkpoint.npz"
@@ -173,7 +173,7 @@ class Run:
     def status(self) -> str:
         if self.result is None:
             stopped = f", inflow stopped at {self.flow_stop:.4g} s" if self.flow_stop is not None else ""
-            return f"running (last output t = {self.time:.4g} s{stopped}, no result.json)"
+            return f"partial: no result.json, last output t = {self.time:.4g} s{stopped}"
         stop = self.result.get("stop")
         return f"complete, t = {self.time:.4g} s" + (f", ended by the {stop['ended_by']}" if stop else "")
 
@@ -502,7 +502,7 @@ def channel_trends(runs, summaries) -> list:
 
 def _missing_note(runs) -> str:
     partial = [r.name for r in runs if r.result is None]
-    return f" ({', '.join(partial)} still running)" if partial else ""
+    return f" ({', '.join(partial)}: partial, no result.json)" if partial else ""
 
 
 def annulus_trend(runs, summaries) -> tuple:
@@ -532,7 +532,7 @@ def page(runs, channel, annulus, figures, command) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         n, physical = r.parcels()
-        wall = f"{r.result['wall_time_s']:.0f}" if r.result else "running"
+        wall = f"{r.result['wall_time_s']:.0f}" if r.result else "not recorded (partial)"
         phi = f"{r.phi_i:g}" if np.isfinite(r.phi_i) else "-"
         lines.append(f"| {r.name} | `{r.path}` | {r.scene['scene']['description']} | {r.status()} | "
                      f"{phi} | {r.elasticity:g} | {wall} | {n:,} | {physical:,.0f} |")
@@ -585,7 +585,7 @@ def page(runs, channel, annulus, figures, command) -> str:
     for r in runs:
         drag = (r.result or {}).get("drag", {})
         beyond = (f"{drag['out_of_range'] / drag['evaluations']:.1%} of {drag['evaluations']:,} "
-                  f"({r.scene['drag']['policy'] or 'file policy'})" if drag.get("evaluations") else "not recorded yet")
+                  f"({r.scene['drag']['policy'] or 'file policy'})" if drag.get("evaluations") else "not recorded (partial)")
         lines.append(f"| {r.name} | {' x '.join(map(str, r.scene['domain']['cells']))} | "
                      f"{r.scene['collisions']['model']} | {r.parcel_weight:g} | {beyond} |")
     lines += ["", "Wall time is result.json's `wall_time_s`: a resumed run's counts its last process only."]
@@ -596,7 +596,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, help="dpm-settle run directories")
     parser.add_argument("--scene", action="append", default=[], metavar="RUN_DIR=SCENE.toml",
-                        help="the scene file of a run still going (it has no result.json yet)")
+                        help="the scene file of a partial run (it has no result.json)")
     parser.add_argument("--out", type=Path, required=True, help="folder of scenes.md and the figures")
     args = parser.parse_args(argv)
     try:
