@@ -65,21 +65,6 @@ def band_positions(keep: np.ndarray, order) -> np.ndarray:
 
 
 @numba.njit(**_JIT)
-def _csr_bandwidth(indptr, indices, position):
-    """max |position[row] - position[col]| over the entries between kept unknowns."""
-    kd = 0
-    for r in range(indptr.size - 1):
-        pr = position[r]
-        if pr < 0:
-            continue
-        for k in range(indptr[r], indptr[r + 1]):
-            pc = position[indices[k]]
-            if pc >= 0 and abs(pr - pc) > kd:
-                kd = abs(pr - pc)
-    return kd
-
-
-@numba.njit(**_JIT)
 def _add_csr_to_band(indptr, indices, data, position, band):
     """band += the lower triangle of a symmetric CSR matrix, on the kept unknowns (LAPACK lower band
     storage: entry (i, j), i >= j, at band[i - j, j])."""
@@ -218,8 +203,9 @@ class BandOrders:
                 order = reverse_cuthill_mckee(graph[kept][:, kept], symmetric_mode=True)
             position = band_positions(keep, order)
             self.positions.append((position, order))
-            self.bandwidths.append(_csr_bandwidth(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                                  position))
+            rows, cols = position[np.repeat(np.arange(graph.shape[0]), np.diff(graph.indptr))], position[graph.indices]
+            kept = (rows >= 0) & (cols >= 0)
+            self.bandwidths.append(int(np.abs(rows[kept] - cols[kept]).max(initial=0)))
 
 
 class LSCPreconditioner:
