@@ -15,7 +15,7 @@ form as it is written) and the cell-dof incidence with slaves replaced by their 
 sparse products per row component (scipy). The matrix keeps the diagonal of every row (slave
 rows get dolfinx_mpc's 1, Dirichlet rows their diagonal value) and drops, without error, the
 zero values that assembly adds outside the pattern (``MAT_NEW_NONZERO_LOCATIONS`` false).
-On the same array: 132 entries a row instead of 345. One rank only (``compact_matrix``).
+On the same array: 132 entries a row instead of 345, on one rank or N.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import cffi
 import numpy as np
 import scipy.sparse as sp
 from dolfinx import cpp as _cpp
-from dolfinx import fem
+from dolfinx import fem, la
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -79,35 +79,56 @@ def component_coupling(form, W, n_cells: int = 48, seed: int = 0) -> np.ndarray 
 def compact_matrix(form, W, table, mpc=None) -> PETSc.Mat | None:
     """An AIJ matrix for the bilinear ``form`` on ``W`` (or on the constrained space of
     ``mpc``) holding only the pairs whose components ``table`` couples (slaves replaced by their
-    masters) and every diagonal, with the local-to-global map dolfinx assembles through. One
-    rank only: None when the mesh is distributed, a slave has more than one master or the space
-    is blocked (then use dolfinx's own)."""
+    masters) and every diagonal, with the local-to-global map dolfinx assembles through, on any
+    number of ranks (collective). None when a slave has more than one master or one of another
+    component, or the space is blocked (then use dolfinx's own).
+
+    Each rank builds the rows of the dofs of its own cells, ghosts included (the cells dolfinx
+    and dolfinx_mpc assemble), and sends its ghosts' rows to their owners, one row component at
+    a time, so that only one component's rows are held twice.
+    """
     V = W if mpc is None else mpc.function_space
     comm = V.mesh.comm
     imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
-    n = imap.size_local * bs
-    offsets = mpc.masters.offsets if mpc is not None else np.zeros(n + 1, dtype=np.int32)
-    counts = np.diff(offsets)
-    # on 2 ranks the pattern below missed entries that dolfinx_mpc assembles (a few % of them, in
-    # rows coupled across the partition; cause not found): parallel runs keep dolfinx_mpc's own
-    if comm.size > 1 or bs != 1 or counts.max(initial=0) > 1 or len(counts) != n:
+    if bs != 1:
         return None
-    # each dof's representative: itself, or its master for a slave
-    rep = np.arange(n, dtype=np.int32)
-    slaves = np.flatnonzero(counts == 1)
-    rep[slaves] = mpc.masters.array[offsets[slaves]] if mpc is not None else slaves
-    comp = dof_components(W)
+    n_owned, n_local = imap.size_local, imap.size_local + imap.num_ghosts
+    # every local dof's component from its owner: the constrained space's ghosts include masters
+    # owned elsewhere that W's map has not (with no component there, on 2 ranks about 15% of the
+    # assembled entries, all in rows or columns of such masters, fell outside the pattern)
+    owner_comp = la.vector(imap)  # float64 (dolfinx's vectors have no integer type): exact here
+    owner_comp.array[:n_owned] = dof_components(W)[:n_owned]
+    owner_comp.scatter_forward()
+    comp = owner_comp.array.astype(np.int32)
+    del owner_comp
+    # each dof's representative: itself, or its master for a slave (masters: V's local numbering,
+    # listed for W's local dofs)
+    rep = np.arange(n_local, dtype=np.int32)
+    if mpc is not None:
+        offsets = mpc.masters.offsets
+        counts = np.diff(offsets)
+        slaves = np.flatnonzero(counts == 1)
+        rep[slaves] = mpc.masters.array[offsets[slaves]]
+        # the rows and columns of a slave move to its master: the same component, or no compact pattern
+        simple = counts.max(initial=0) <= 1 and np.array_equal(comp[rep[slaves]], comp[slaves])
+        if not comm.allreduce(bool(simple), op=MPI.LAND):
+            return None
+    to_global = imap.local_to_global(np.arange(n_local, dtype=np.int32)).astype(PETSc.IntType)
+    owners = np.asarray(imap.owners)
+    first_row = imap.local_range[0]
+    N = imap.size_global
     n_cells = V.mesh.topology.index_map(V.mesh.topology.dim).size_local
     cells = V.dofmap.list.array.reshape(-1, V.dofmap.dof_layout.num_dofs)[:n_cells]
     cell_rep = rep[cells]
     # cell-dof incidence C (a slave counts at its master): the pattern is C^T C masked by table,
     # one row component at a time (a list of all pairs took 50 bytes an entry, 4x the matrix);
-    # each block keeps only its column indices (4 bytes an entry) until the CSR is filled
+    # each block keeps only its global column indices (4 bytes an entry) until the CSR is filled
     C = sp.csr_matrix((np.ones(cell_rep.size, dtype=np.int16),
                        (np.repeat(np.arange(n_cells), cells.shape[1]), cell_rep.ravel())),
-                      shape=(n_cells, n))
+                      shape=(n_cells, n_local))
+    del cell_rep
     CT = C.T.tocsr()
-    indptr = np.zeros(n + 1, dtype=np.int64)
+    indptr = np.zeros(n_owned + 1, dtype=np.int64)
     blocks = []
     for a in range(table.shape[0]):
         rows = np.flatnonzero(comp == a)
@@ -118,28 +139,51 @@ def compact_matrix(form, W, table, mpc=None) -> PETSc.Mat | None:
                                   (np.arange(len(rows)), np.searchsorted(cols, rows))),
                                  shape=(len(rows), len(cols)))
         block = CT[rows] @ C[:, cols] + diagonal
+        block = sp.csr_matrix((block.data, to_global[cols][block.indices], block.indptr),
+                              shape=(len(rows), N))
+        if comm.size > 1:
+            mine = np.searchsorted(rows, n_owned)  # rows are sorted and owned dofs come first
+            block = block[:mine] + _received_rows(comm, block[mine:], rows[mine:], rows[:mine], owners,
+                                                  to_global, first_row, n_owned)
+            rows = rows[:mine]
         block.sort_indices()
         indptr[rows + 1] = np.diff(block.indptr)
-        blocks.append((rows, block.indptr, cols[block.indices].astype(np.int32)))
+        blocks.append((rows, block.indptr, block.indices.astype(PETSc.IntType, copy=False)))
         del block
     del C, CT
     np.cumsum(indptr, out=indptr)
-    indices = np.empty(indptr[-1], dtype=np.int32)
+    indices = np.empty(indptr[-1], dtype=PETSc.IntType)
     while blocks:
         rows, block_indptr, block_cols = blocks.pop()
         shift = indptr[rows] - block_indptr[:-1]
         indices[np.repeat(shift, np.diff(block_indptr)) + np.arange(len(block_cols))] = block_cols
     A = PETSc.Mat().create(comm)
-    A.setSizes(((n, n), (n, n)))
+    A.setSizes(((n_owned, N), (n_owned, N)))
     A.setType(PETSc.Mat.Type.AIJ)
-    A.setPreallocationCSR((indptr.astype(PETSc.IntType), indices.astype(PETSc.IntType, copy=False)))
+    A.setPreallocationCSR((indptr.astype(PETSc.IntType), indices))
     del indptr, indices
-    to_global = imap.local_to_global(np.arange(n, dtype=np.int32))
-    lgmap = PETSc.LGMap().create(to_global.astype(PETSc.IntType), bsize=1, comm=comm)
+    lgmap = PETSc.LGMap().create(to_global, bsize=1, comm=comm)
     A.setLGMap(lgmap, lgmap)
     # assembly writes whole 94 x 94 cell blocks: the pairs outside the pattern are exact zeros
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATIONS, False)
     return A
+
+
+def _received_rows(comm, ghost_block, ghost_rows, owned_rows, owners, to_global, first_row, n_owned):
+    """The pattern rows that other ranks built for this rank's ``owned_rows`` (local, one
+    component), as a CSR block over them with global columns, after sending the rows of this
+    rank's ghosts (``ghost_block``, local ``ghost_rows``) to their owners (collective)."""
+    coo = ghost_block.tocoo()
+    owner = owners[ghost_rows[coo.row] - n_owned]
+    order = np.argsort(owner, kind="stable")
+    split = np.searchsorted(owner[order], np.arange(1, comm.size))
+    sent = zip(np.split(to_global[ghost_rows][coo.row][order], split), np.split(coo.col[order], split))
+    received = comm.alltoall(list(sent))
+    rows = np.concatenate([r for r, _ in received]) - first_row
+    cols = np.concatenate([c for _, c in received])
+    # a ghost's component is its owner's: the rows received are among owned_rows
+    return sp.csr_matrix((np.ones(len(rows), dtype=np.int16), (np.searchsorted(owned_rows, rows), cols)),
+                         shape=(len(owned_rows), ghost_block.shape[1]))
 
 
 def stored_entries(A) -> int:
