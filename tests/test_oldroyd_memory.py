@@ -3,11 +3,17 @@ pattern of ``fem_dns.sparsity`` and the FGMRES restart length.
 
 The compact matrix must hold exactly what dolfinx_mpc's full pattern holds after assembly (every
 value, at the initial state, at a random state and with the pseudo-time term on), in a third of
-the entries. The bound on stored entries a row is deterministic (a pattern, not a measured RSS,
+the entries, on one rank and on two (where the same continuation must take the same Newton and
+Krylov iterations to the same K on either pattern). The bound on stored entries a row is deterministic (a pattern, not a measured RSS,
 which moves with the allocator and the process's history): going back to dolfinx_mpc's pattern
 (about 330 entries a row on this cell) fails it.
 """
 import ctypes
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +30,8 @@ from fem_dns.sparsity import stored_entries  # noqa: E402
 from fem_dns.stokes import _field_index_sets  # noqa: E402
 from meshes import build_mesh  # noqa: E402
 from meshes.spheres import lattice  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 class _Built(Exception):
@@ -94,6 +102,62 @@ def compare_with_full_pattern(solver):
         difference.axpy(-1.0, newton.A, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         differences[label] = (full.norm(), difference.norm())
     return entries, differences
+
+
+@pytest.mark.mpi
+def test_compact_jacobian_on_two_ranks(solver, mesh_path):
+    """On 2 ranks (ghost rows sent to their owners, masters owned by the other rank) the compact
+    matrix holds every value of dolfinx_mpc's (difference 0.0 at three states: a nonzero outside
+    the pattern would be dropped and show), stores exactly the entries it stores on one rank, and
+    the continuation Wi = 0.01 -> 0.5 takes the same Newton and Krylov iterations on either
+    pattern to the same K. Before the owner's component of such masters was used, 15% of the
+    entries were missing on the coarser sc cell (difference norm 14.7 of 149.7)."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1", OMP_NUM_THREADS="1")
+    script = ("import sys; sys.path.insert(0, 'tests'); import test_oldroyd_memory as t; "
+              "t.report_two_patterns(sys.argv[1])")
+    proc = subprocess.run(["mpirun", "-n", "2", sys.executable, "-c", script, str(mesh_path)],
+                          capture_output=True, text=True, env=env, timeout=900, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("{")))
+    assert report["ranks"] == 2
+    assert report["entries"]["compact"] == stored_entries(solver.newton.A)  # one rank's, same mesh
+    assert report["entries"]["compact"] < 0.4 * report["entries"]["full"]
+    for label, (norm, difference) in report["differences"].items():
+        assert difference == 0.0 and norm > 1.0, label
+    compact, full = report["continuation"]["compact"], report["continuation"]["full"]
+    assert [r["Wi"] for r in compact] == [0.01, 0.5]
+    for a, b in zip(compact, full):
+        assert a["method"] == b["method"] == "steady_newton"
+        assert (a["newton_iterations"], a["ksp_iterations"]) == (b["newton_iterations"], b["ksp_iterations"])
+        assert a["K"] == pytest.approx(b["K"], rel=1e-12)
+
+
+def report_two_patterns(mesh_path):
+    """(Under mpirun.) Print on rank 0, as one JSON line, the compact pattern against dolfinx_mpc's
+    (``compare_with_full_pattern``) and the continuation Wi = 0.01 -> 0.5 on each from the same
+    start, on one partition (the mesh is read once: partitions differ between reads, and so do
+    the Krylov iterations)."""
+    import fem_dns.viscoelastic_newton as viscoelastic_newton
+
+    entries, differences = compare_with_full_pattern(built_solver(mesh_path))
+    G_start = 1.0
+    problem = load_problem(mesh_path, eta_s=0.5, G=G_start)
+    case = {"fluid": {"beta": 0.5, "Wi": 0.5}, "oldroyd_b": {"wi_path": [0.01], "linear_solver": "fieldsplit"}}
+    compact_matrix = viscoelastic_newton.compact_matrix
+    continuation_records = {}
+    for pattern in ("compact", "full"):
+        viscoelastic_newton.compact_matrix = compact_matrix if pattern == "compact" else (lambda *a, **k: None)
+        problem.G = G_start  # a solve leaves its converged G there, the next one's first guess
+        records = oldroyd_b.solve(problem, case, log=lambda *a, **k: None)["viscoelastic"]["records"]
+        continuation_records[pattern] = [{"Wi": r["Wi"], "K": r["F"], "method": r["method"],
+                                          "newton_iterations": r["newton_iterations"],
+                                          "ksp_iterations": r["ksp_iterations"]} for r in records]
+    viscoelastic_newton.compact_matrix = compact_matrix
+    comm = problem.mesh.comm
+    if comm.rank == 0:
+        print(json.dumps({"ranks": comm.size, "entries": entries, "differences": differences,
+                          "continuation": continuation_records}), flush=True)
 
 
 def test_fgmres_restart_is_the_default_setting(solver):
