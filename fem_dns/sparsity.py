@@ -15,7 +15,8 @@ form as it is written) and the cell-dof incidence with slaves replaced by their 
 sparse products per row component (scipy). The matrix keeps the diagonal of every row (slave
 rows get dolfinx_mpc's 1, Dirichlet rows their diagonal value) and drops, without error, the
 zero values that assembly adds outside the pattern (``MAT_NEW_NONZERO_LOCATIONS`` false).
-On the same array: 132 entries a row instead of 345, on one rank or N.
+On the same array: 132 entries a row instead of 345. On N ranks each rank builds the rows of
+its own cells and sends its ghosts' rows to their owners: the same pattern as on one rank.
 """
 from __future__ import annotations
 
@@ -164,8 +165,11 @@ def compact_matrix(form, W, table, mpc=None) -> PETSc.Mat | None:
     del indptr, indices
     lgmap = PETSc.LGMap().create(to_global, bsize=1, comm=comm)
     A.setLGMap(lgmap, lgmap)
-    # assembly writes whole 94 x 94 cell blocks: the pairs outside the pattern are exact zeros
+    # assembly writes whole 94 x 94 cell blocks: the pairs outside the pattern are exact zeros,
+    # dropped; and zeros added are skipped before PETSc stashes a ghost row's values for its owner
+    # (otherwise the stash holds whole cell rows: on 2 ranks +2.5 kB an unknown at the first assembly)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATIONS, False)
+    A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
     return A
 
 
