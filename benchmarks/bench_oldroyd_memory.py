@@ -13,10 +13,14 @@ JSON under benchmarks/work/oldroyd_memory/ (peak RSS is per process: one variant
 - ``run``: the continuation Wi = 0.01, 0.5, 1 (``--wi``) of one solver variant: K, Newton and
   Krylov iterations per Wi, wall time, peak RSS (VmHWM) and the RSS once the mesh is read (the
   baseline the solver adds to).
-- ``table``: benchmarks/oldroyd_memory.csv and the tables of benchmarks/oldroyd_memory.md.
+  Under ``mpirun -n N`` the memory figures are summed over the ranks (each rank's peak, so an
+  upper bound of the peak the node sees) and the JSON is named ``..._npN``.
+- ``table``: benchmarks/oldroyd_memory.csv (one rank) and oldroyd_memory_ranks.csv (N ranks),
+  and the tables of benchmarks/oldroyd_memory.md; a table whose JSONs are absent is left as it is.
 
     .venv/bin/python benchmarks/bench_oldroyd_memory.py breakdown --h 0.4 0.8 [--variant V]
     .venv/bin/python benchmarks/bench_oldroyd_memory.py run --h 0.4 0.8 --variant V [--wi 0.01 0.5 1]
+    mpirun -n 2 .venv/bin/python benchmarks/bench_oldroyd_memory.py run --h 0.4 0.8 --variant V
     .venv/bin/python benchmarks/bench_oldroyd_memory.py table
 
 A variant (``VARIANTS`` below) chooses the Jacobian's pattern and PETSc options under the
@@ -42,15 +46,18 @@ from vesuspend.provenance import atomic_write_json, provenance  # noqa: E402
 
 WORK = HERE / "work" / "oldroyd_memory"
 CSV_PATH = HERE / "oldroyd_memory.csv"
+CSV_RANKS_PATH = HERE / "oldroyd_memory_ranks.csv"
 MB = 1e6
 
 # Solver variants: the Jacobian's pattern ("compact": fem_dns.sparsity, the default; "dolfinx":
 # dolfinx_mpc's), the outer block Gauss-Seidel ("python": linear_solvers.BlockGaussSeidel, the
 # default; "fieldsplit": PETSc's multiplicative PCFIELDSPLIT, same sweep, with its copy of A's row
 # blocks) and PETSc options relative to the Oldroyd-B KSP's prefix, on top of the defaults.
-# "before" is the solver as it was before issue 18.
+# "before" is the solver as it was before issue 18; "full_pattern" the solver as it is with
+# dolfinx_mpc's pattern (what runs on N ranks had until the compact pattern served them).
 VARIANTS = {
     "before": {"pattern": "dolfinx", "pc": "fieldsplit", "petsc": {"ksp_gmres_restart": 200}},
+    "full_pattern": {"pattern": "dolfinx", "pc": "python", "petsc": {}},
     "default": {"pattern": "compact", "pc": "python", "petsc": {}},
     "compact_restart30": {"pattern": "compact", "pc": "python", "petsc": {"ksp_gmres_restart": 30}},
     "compact_restart30_fieldsplit": {"pattern": "compact", "pc": "fieldsplit",
@@ -67,20 +74,32 @@ def status_kb(field: str) -> int:
     raise KeyError(field)
 
 
+def summed_kb(field: str) -> int:
+    """``status_kb(field)`` summed over the ranks of COMM_WORLD (collective)."""
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.allreduce(status_kb(field))
+
+
 class Stages:
-    """Resident memory after each named stage (MB) and its increase over the previous stage."""
+    """Resident memory after each named stage (MB, summed over the ranks: every rank marks the
+    same stages) and its increase over the previous stage."""
 
     def __init__(self):
+        from mpi4py import MPI
+
         self.rows = []
-        self.last = status_kb("VmRSS")
+        self.last = summed_kb("VmRSS")
+        self.rank, self.size = MPI.COMM_WORLD.rank, MPI.COMM_WORLD.size
 
     def mark(self, name, **extra):
-        now = status_kb("VmRSS")
+        now = summed_kb("VmRSS")
         self.rows.append({"stage": name, "rss_mb": now * 1e3 / MB, "delta_mb": (now - self.last) * 1e3 / MB,
-                          "peak_mb": status_kb("VmHWM") * 1e3 / MB,
+                          "peak_mb": summed_kb("VmHWM") * 1e3 / MB,
                           **extra})
         self.last = now
-        print(f"  {name:<40s} RSS {now / 1e3:8.1f} MB  (+{self.rows[-1]['delta_mb']:.1f})", flush=True)
+        if self.rank == 0:
+            print(f"  {name:<40s} RSS {now / 1e3:8.1f} MB  (+{self.rows[-1]['delta_mb']:.1f})", flush=True)
 
 
 def mat_nonzeros(mat) -> dict:
@@ -92,15 +111,26 @@ def mat_nonzeros(mat) -> dict:
 
 
 def _mesh(h_sphere, h_bulk):
-    """The ns = 4 array's mesh of bench_oldroyd_arrays (built once, then reused)."""
+    """The ns = 4 array's mesh of bench_oldroyd_arrays (built once by rank 0, then reused)."""
+    from mpi4py import MPI
+
     from meshes import build_mesh
     from meshes.spheres import random_periodic
 
     name = f"random_phi0.2_ns4_s1_h{h_sphere}"
     path = WORK / "meshes" / f"{name}.msh"
-    if not path.is_file():
+    if MPI.COMM_WORLD.rank == 0 and not path.is_file():
         build_mesh(random_periodic(phi=0.2, ns=4, seed=1), h_sphere, h_bulk, WORK / "meshes", name=name)
+    MPI.COMM_WORLD.barrier()
     return path
+
+
+def _json_name(kind, h_sphere, variant):
+    """``<kind>_h<h>_<variant>[_np<N>].json`` under WORK (N ranks when more than one)."""
+    from mpi4py import MPI
+
+    size = MPI.COMM_WORLD.size
+    return WORK / f"{kind}_h{h_sphere}_{variant}{f'_np{size}' if size > 1 else ''}.json"
 
 
 def _install_variant(variant):
@@ -193,10 +223,13 @@ def breakdown(h_sphere, h_bulk, variant):
         pass
     n = matrices["Jacobian"]["rows"]
     out = {"kind": "breakdown", "h_sphere": h_sphere, "h_bulk": h_bulk, "variant": variant,
-           "options": VARIANTS[variant], "dofs": n, "stages": stages.rows, "matrices": matrices,
-           "ksp_iterations": solves, "peak_rss_mb": status_kb("VmHWM") * 1e3 / MB,
-           "wall_s": time.perf_counter() - t0, "provenance": provenance(stage="bench_oldroyd_memory")}
-    atomic_write_json(WORK / f"breakdown_h{h_sphere}_{variant}.json", out)
+           "options": VARIANTS[variant], "dofs": n, "ranks": stages.size, "stages": stages.rows,
+           "matrices": matrices, "ksp_iterations": solves, "peak_rss_mb": summed_kb("VmHWM") * 1e3 / MB,
+           "wall_s": time.perf_counter() - t0}
+    if stages.rank != 0:
+        return
+    out["provenance"] = provenance(stage="bench_oldroyd_memory")
+    atomic_write_json(_json_name("breakdown", h_sphere, variant), out)
     print(f"peak RSS {out['peak_rss_mb']:.0f} MB, {out['peak_rss_mb'] * MB / n / 1e3:.2f} kB an unknown "
           f"({n} unknowns)")
 
@@ -229,12 +262,16 @@ def _set_up_by_parts(ksp, stages, matrices):
 
 
 def run(h_sphere, h_bulk, variant, wi_path):
-    """The continuation along ``wi_path`` with one variant: convergence, time, peak memory."""
+    """The continuation along ``wi_path`` with one variant: convergence, time, peak memory (on N
+    ranks summed over them)."""
+    from mpi4py import MPI
+
     import fem_dns.viscoelastic_newton as newton
     from bench_oldroyd_arrays import _records_summary
     from fem_dns import oldroyd_b
     from fem_dns.problem import load_problem
 
+    comm = MPI.COMM_WORLD
     mesh_path = _mesh(h_sphere, h_bulk)
     problem = load_problem(mesh_path, eta_s=0.5, G=1.0)
     _install_variant(VARIANTS[variant])
@@ -251,51 +288,74 @@ def run(h_sphere, h_bulk, variant, wi_path):
     result = oldroyd_b.solve(problem, _case(wi_path), log=print)
     wall = time.perf_counter() - t0
     n = result["solver"]["global_size"]
+    peaks = comm.gather(status_kb("VmHWM") * 1e3 / MB)
     out = {"kind": "run", "h_sphere": h_sphere, "h_bulk": h_bulk, "variant": variant,
-           "options": VARIANTS[variant], "dofs": n, "wall_s": wall,
-           "rss_before_solver_mb": rss_before * 1e3 / MB, "rss_first_solve_mb": first["rss_kb"] * 1e3 / MB,
-           "peak_rss_mb": status_kb("VmHWM") * 1e3 / MB,
-           "peak_rusage_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1e3 / MB,
-           "records": _records_summary(result), "provenance": provenance(stage="bench_oldroyd_memory")}
-    atomic_write_json(WORK / f"run_h{h_sphere}_{variant}.json", out)
+           "options": VARIANTS[variant], "dofs": n, "ranks": comm.size, "wall_s": wall,
+           "rss_before_solver_mb": comm.allreduce(rss_before) * 1e3 / MB,
+           "rss_first_solve_mb": comm.allreduce(first["rss_kb"]) * 1e3 / MB,
+           "peak_rss_mb": summed_kb("VmHWM") * 1e3 / MB, "peak_rss_mb_per_rank": peaks,
+           "peak_rusage_mb": comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1e3 / MB,
+           "records": _records_summary(result)}
+    if comm.rank != 0:
+        return
+    out["provenance"] = provenance(stage="bench_oldroyd_memory")
+    atomic_write_json(_json_name("run", h_sphere, variant), out)
     print(f"{variant}: peak RSS {out['peak_rss_mb']:.0f} MB ({out['peak_rss_mb'] * MB / n / 1e3:.2f} kB an "
           f"unknown), wall {wall:.0f} s")
 
 
 def table():
-    """benchmarks/oldroyd_memory.csv (one row per run and Wi) and the two tables of
-    benchmarks/oldroyd_memory.md (between its ``<!-- breakdown -->`` and ``<!-- runs -->`` markers)."""
+    """benchmarks/oldroyd_memory.csv and oldroyd_memory_ranks.csv (one row per run and Wi, one
+    rank and N) and the tables of benchmarks/oldroyd_memory.md (between its ``<!-- breakdown -->``,
+    ``<!-- runs -->``, ``<!-- ranks_breakdown -->`` and ``<!-- ranks -->`` markers), each from the
+    JSONs present for it."""
     runs = [json.loads(f.read_text()) for f in sorted(WORK.glob("run_*.json"))]
     breakdowns = [json.loads(f.read_text()) for f in sorted(WORK.glob("breakdown_*.json"))]
+    one_rank = [r for r in runs if r.get("ranks", 1) == 1]
+    ranks = [r for r in runs if r.get("ranks", 1) > 1]
+    md = HERE / "oldroyd_memory.md"
+    text = md.read_text()
+    for marker, found, body in (
+            ("breakdown", [b for b in breakdowns if b.get("ranks", 1) == 1], _breakdown_table),
+            ("runs", one_rank, _runs_table),
+            ("ranks_breakdown", [b for b in breakdowns if b.get("ranks", 1) > 1], _breakdown_table),
+            ("ranks", ranks, _runs_table)):
+        if found:
+            begin, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
+            text = text[:text.index(begin) + len(begin)] + "\n" + body(found) + "\n" + text[text.index(end):]
+    md.write_text(text)
+    for path, found in ((CSV_PATH, one_rank), (CSV_RANKS_PATH, ranks)):
+        if found:
+            _write_runs_csv(path, found)
+            print(path.read_text())
+
+
+def _write_runs_csv(path, runs):
+    """One row per run and Wi: K, iterations, wall time and the run's peak memory."""
     rows = []
     for r in runs:
         for rec in r["records"]:
             rows.append({"variant": r["variant"], "h_sphere": r["h_sphere"], "dofs": r["dofs"],
+                         "ranks": r.get("ranks", 1),
                          "Wi": rec["Wi"], "K": rec["K"], "newton_iterations": rec["newton_iterations"],
                          "ksp_iterations": sum(rec["ksp_iterations"]),
                          "ksp_iterations_max": max(rec["ksp_iterations"], default=0),
                          "wall_s": rec["wall_s"], "peak_rss_mb": r["peak_rss_mb"],
                          "peak_kb_per_unknown": r["peak_rss_mb"] * MB / r["dofs"] / 1e3,
                          "solver_kb_per_unknown": (r["peak_rss_mb"] - r["rss_before_solver_mb"]) * MB / r["dofs"] / 1e3})
-    with open(CSV_PATH, "w", newline="") as fh:
+    with open(path, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         for row in rows:
             writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-    md = HERE / "oldroyd_memory.md"
-    text = md.read_text()
-    for marker, body in (("breakdown", _breakdown_table(breakdowns)), ("runs", _runs_table(runs))):
-        begin, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
-        text = text[:text.index(begin) + len(begin)] + "\n" + body + "\n" + text[text.index(end):]
-    md.write_text(text)
-    print(CSV_PATH.read_text())
 
 
 def _breakdown_table(breakdowns):
     """Markdown: the RSS increase of each stage (MB and kB an unknown), one column pair a run."""
     names = list(dict.fromkeys(row["stage"] for b in breakdowns for row in b["stages"]
                                if not row["stage"].startswith("solve ")))
-    heads = [f"{b['variant']}, h {b['h_sphere']:g} ({b['dofs']} unknowns)" for b in breakdowns]
+    heads = [f"{b['variant']}, h {b['h_sphere']:g} ({b['dofs']} unknowns"
+             f"{f', {r} ranks' if (r := b.get('ranks', 1)) > 1 else ''})" for b in breakdowns]
     lines = ["| stage | " + " | ".join(f"{h}: MB | kB/unknown" for h in heads) + " |",
              "|---|" + "---|---|" * len(breakdowns)]
     for name in names + ["FGMRES solves (basis, work vectors)", "peak RSS (VmHWM)"]:
@@ -322,10 +382,10 @@ def _breakdown_table(breakdowns):
 def _runs_table(runs):
     """Markdown: one row per run: peak memory, and per Wi K, Newton and Krylov iterations, wall."""
     wis = sorted({rec["Wi"] for r in runs for rec in r["records"]})
-    lines = ["| variant | h_sphere | unknowns | peak RSS MB | kB/unknown (peak) | kB/unknown (solver) | " +
+    lines = ["| variant | h_sphere | unknowns | ranks | peak RSS MB | kB/unknown (peak) | kB/unknown (solver) | " +
              " | ".join(f"Wi {w:g}: K / Newton / Krylov (max) / wall s" for w in wis) + " | wall s |",
-             "|---|---|---|---|---|---|" + "---|" * len(wis) + "---|"]
-    for r in sorted(runs, key=lambda r: (-r["h_sphere"], r["variant"])):
+             "|---|---|---|---|---|---|---|" + "---|" * len(wis) + "---|"]
+    for r in sorted(runs, key=lambda r: (-r["h_sphere"], r.get("ranks", 1), r["variant"])):
         recs = {rec["Wi"]: rec for rec in r["records"]}
         cells = []
         for w in wis:
@@ -333,7 +393,7 @@ def _runs_table(runs):
             cells.append("-" if rec is None else
                          f"{rec['K']:.5f} / {rec['newton_iterations']} / {sum(rec['ksp_iterations'])} "
                          f"({max(rec['ksp_iterations'], default=0)}) / {rec['wall_s']:.0f}")
-        lines.append(f"| {r['variant']} | {r['h_sphere']:g} | {r['dofs']} | {r['peak_rss_mb']:.0f} | "
+        lines.append(f"| {r['variant']} | {r['h_sphere']:g} | {r['dofs']} | {r.get('ranks', 1)} | {r['peak_rss_mb']:.0f} | "
                      f"{r['peak_rss_mb'] * MB / r['dofs'] / 1e3:.2f} | "
                      f"{(r['peak_rss_mb'] - r['rss_before_solver_mb']) * MB / r['dofs'] / 1e3:.2f} | " +
                      " | ".join(cells) + f" | {r['wall_s']:.0f} |")
