@@ -53,10 +53,11 @@ MANIFEST_VERSION = 1
 @dataclass(frozen=True)
 class ModelResources:
     """Measured cost of one model's DNS on this project's meshes (random arrays, h_bulk = 2
-    h_sphere, one rank), the figures a Slurm request is computed from.
+    h_sphere; one rank unless a figure says otherwise), the figures a Slurm request is computed from.
 
     unknowns_per_fluid_volume : ((h_sphere, unknowns per a^3 of fluid), ...), increasing h
-    bytes_per_unknown : peak resident memory over unknowns, largest measured run
+    bytes_per_unknown : peak resident memory over unknowns, largest measured run (Oldroyd-B: on
+        2 ranks, beyond the ranks' own part)
     seconds_per_unknown : wall time of one solve (Oldroyd-B: one Wi step of the continuation)
         over unknowns, one core
     unknowns_per_vertex : unknowns over mesh vertices (for the meshing time)
@@ -93,16 +94,19 @@ RESOURCES = {
     "oldroyd_b": ModelResources(
         unknowns_per_fluid_volume=((0.22, 106930 / _V_FLUID_4), (0.3, 65878 / _V_FLUID_4),
                                    (0.4, 47808 / _V_FLUID_4)),
-        # 1.68 GB peak at 107k unknowns (~15.7 kB). Kept after issue 18's cut (779 MB there, 7.3 kB,
-        # benchmarks/oldroyd_memory.md): the compact pattern serves one rank only, and array tasks run on N
-        bytes_per_unknown=1.68e9 / 106930,
+        # on 2 ranks with the compact pattern (benchmarks/oldroyd_memory.md, "On N ranks"): peak
+        # minus the ranks' RSS once the mesh is read, 7.92 kB at 66k unknowns to Wi 0.5 (7.91 at 48k),
+        # + 400 B for the basis filled to 100 directions; one rank takes 6.1 kB, dolfinx_mpc's
+        # pattern 20.5 kB on 2 ranks (the old 15.7 kB was one rank's, before issue 18)
+        bytes_per_unknown=8300.0,
         seconds_per_unknown=1734 / 4 / 106930,          # 1734 s for the 4 Wi steps to Wi 2
         unknowns_per_vertex=36.0,                       # NOTES.md session 5
         bytes_per_rank=350e6,                           # 11.6k-unknown cell: 338 MiB on 1 rank, 685 on 2
         source="benchmarks/oldroyd_arrays.md, last section: random array phi 0.2, ns 4, "
                "h_sphere 0.22-0.4, fieldsplit FGMRES, 1 rank (NOTES.md session 5; the h 0.22 run "
-               "shared the cores, so its time per unknown is an upper bound); per rank: "
-               "benchmarks/slurm_one_node.md, the toy cell on 1 and 2 ranks"),
+               "shared the cores, so its time per unknown is an upper bound); memory: "
+               "benchmarks/oldroyd_memory.md, the same array on 2 ranks, h_sphere 0.3-0.4; per "
+               "rank: benchmarks/slurm_one_node.md, the toy cell on 1 and 2 ranks"),
 }
 #: Wall time on N ranks = one-rank time / (N x efficiency) (oldroyd_arrays.md: 2 ranks 1.69-1.75x;
 #: more ranks were not measured here).
