@@ -83,9 +83,12 @@ def test_compact_jacobian_holds_every_value_of_the_full_pattern(solver):
 def compare_with_full_pattern(solver):
     """Stored entries of the compact and of dolfinx_mpc's matrix, and the Frobenius norm of the
     full-pattern Jacobian and of its difference from the compact one at the initial state, at a
-    random state, and at a random state with the pseudo-time term."""
+    random state, and at a random state with the pseudo-time term. Both skip added zeros, as
+    the compact matrix does: on N ranks they then stash and sum the same values for other ranks
+    in the same order (without that, 3.5e-15 apart at the initial state on 2 ranks)."""
     newton = solver.newton
     full = dolfinx_mpc.assemble_matrix(newton.J, newton.mpc, bcs=newton.bcs)
+    full.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
     entries = {"compact": stored_entries(newton.A), "full": stored_entries(full)}
     rng = np.random.default_rng(5)
     state = newton.state
@@ -145,15 +148,26 @@ def report_two_patterns(mesh_path):
     problem = load_problem(mesh_path, eta_s=0.5, G=G_start)
     case = {"fluid": {"beta": 0.5, "Wi": 0.5}, "oldroyd_b": {"wi_path": [0.01], "linear_solver": "fieldsplit"}}
     compact_matrix = viscoelastic_newton.compact_matrix
+    create_matrix = viscoelastic_newton.MonolithicNewton._create_matrix
+
+    def full_pattern_skipping_zeros(newton):
+        """dolfinx_mpc's matrix, skipping added zeros as the compact one does (see above)."""
+        A = create_matrix(newton)
+        A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
+        return A
+
     continuation_records = {}
     for pattern in ("compact", "full"):
         viscoelastic_newton.compact_matrix = compact_matrix if pattern == "compact" else (lambda *a, **k: None)
+        viscoelastic_newton.MonolithicNewton._create_matrix = (create_matrix if pattern == "compact"
+                                                               else full_pattern_skipping_zeros)
         problem.G = G_start  # a solve leaves its converged G there, the next one's first guess
         records = oldroyd_b.solve(problem, case, log=lambda *a, **k: None)["viscoelastic"]["records"]
         continuation_records[pattern] = [{"Wi": r["Wi"], "K": r["F"], "method": r["method"],
                                           "newton_iterations": r["newton_iterations"],
                                           "ksp_iterations": r["ksp_iterations"]} for r in records]
     viscoelastic_newton.compact_matrix = compact_matrix
+    viscoelastic_newton.MonolithicNewton._create_matrix = create_matrix
     comm = problem.mesh.comm
     if comm.rank == 0:
         print(json.dumps({"ranks": comm.size, "entries": entries, "differences": differences,
