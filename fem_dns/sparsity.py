@@ -167,7 +167,8 @@ def compact_matrix(form, W, table, mpc=None) -> PETSc.Mat | None:
     A.setLGMap(lgmap, lgmap)
     # assembly writes whole 94 x 94 cell blocks: the pairs outside the pattern are exact zeros,
     # dropped; and zeros added are skipped before PETSc stashes a ghost row's values for its owner
-    # (otherwise the stash holds whole cell rows: on 2 ranks +2.5 kB an unknown at the first assembly)
+    # (otherwise the stash holds whole cell rows: +235 MB at the first assembly instead of +28 MB
+    # on 2 ranks, array at h 0.4, 47.8k unknowns)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATIONS, False)
     A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
     return A
