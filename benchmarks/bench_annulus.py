@@ -1,7 +1,8 @@
-"""The annulus DEM, single-rate against multi-rate (dpm/collisions/dem_hertz.py, ``multirate``).
+"""The annulus DEM, single-rate against multi-rate, with and without sleep
+(dpm/collisions/dem_hertz.py, ``multirate``, ``sleep``).
 
-``speed``: seconds per fluid step by phase, single-rate and multi-rate advanced from the same
-state in one process: annulus_el0 from its start (dilute, few contacts), and the reduced annulus
+``speed``: seconds per fluid step by phase, single-rate, multi-rate and multi-rate with sleep
+advanced from the same state in one process: annulus_el0 from its start (dilute, few contacts), and the reduced annulus
 from a checkpoint with a bed (``--late``, written by ``validate --checkpoint``). Phases: fluid
 (the fluid step), particles (the coupled step outside the fluid and the collision model), DEM
 sub-steps (the sub-step loop, list rebuilds included), DEM multi-rate upkeep (the rest of the
@@ -9,8 +10,8 @@ collision model's advance: classification, the free spheres' push, the guard), o
 checkpoint, spread over ``output.checkpoint_every``). Written as a section of scenes_speed.md.
 
 ``validate``: the reduced annulus (dpm/scenes/annulus_small.toml: 2000 spheres, R_o = 10 mm) run
-to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate and multi-rate DEM or MPPIC, over
-particle-placement seeds;
+to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate, multi-rate or multi-rate with sleep DEM,
+or MPPIC, over particle-placement seeds;
 each run's bed height and packing fraction (:func:`bed`) and wall time go to
 annulus_multirate.csv next to this file, one row a run (rows are appended, so that the runs can
 be made one at a time).
@@ -83,14 +84,15 @@ def bed_spread(x, d, outer_radius, depth, parts=4):
 
 
 def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
-    """One reduced annulus run, ``mode`` single (DEM, single-rate), multi (DEM, multi-rate) or
-    mppic (MPPIC in place of DEM, one sphere a parcel: the scene's parcel_weight 1); its row."""
+    """One reduced annulus run, ``mode`` single (DEM, single-rate), multi (DEM, multi-rate), sleep
+    (multi-rate with sleep) or mppic (MPPIC in place of DEM, one sphere a parcel: the scene's parcel_weight 1); its row."""
     scene = load_scene(scene_directory() / "annulus_small.toml")
     scene["particles"]["seed"] = seed
     if mode == "mppic":
         scene["collisions"]["model"] = "mppic"
     else:
-        scene["collisions"]["parameters"]["multirate"] = mode == "multi"
+        scene["collisions"]["parameters"]["multirate"] = mode in ("multi", "sleep")
+        scene["collisions"]["parameters"]["sleep"] = mode == "sleep"
     an = scene["annulus"]
     tc = an["outer_radius"] / stokes_velocity(scene)
     run = build(scene)
@@ -114,7 +116,7 @@ def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
             "packing_sem": round(packing_sem, 4),
             "max_speed_over_U": float(np.abs(state.particles.v).max() / stokes_velocity(scene)),
             # pushes: sphere sub-step updates (single-rate: every sphere, every sub-step)
-            "stats": json.dumps(model.stats if mode == "multi" else
+            "stats": json.dumps(model.stats if mode in ("multi", "sleep") else
                                 {"pushes": state.particles.n * model.substeps(run.dt)[0] * n_steps}
                                 if mode == "single" else {})}
 
@@ -141,11 +143,15 @@ class Clock:
         setattr(owner, name, timed)
 
 
-def window(scene_name, multirate, steps, checkpoint=None, label=""):
+MODES = {"single": "single-rate", "multi": "multi-rate", "sleep": "multi-rate + sleep"}
+
+
+def window(scene_name, mode, steps, checkpoint=None, label=""):
     """Per-step seconds by phase over ``steps`` steps after a first (warm-up) one, from the scene's
-    start or from ``checkpoint``."""
+    start or from ``checkpoint``, in ``mode`` single, multi or sleep."""
     scene = load_scene(scene_directory() / f"{scene_name}.toml")
-    scene["collisions"]["parameters"]["multirate"] = multirate
+    multirate = mode != "single"
+    scene["collisions"]["parameters"].update(multirate=multirate, sleep=mode == "sleep")
     run = build(scene)
     settling, model = run.solver, run.solver.problem.collisions
     state = run.state if checkpoint is None else load_checkpoint(checkpoint, settling.problem)
@@ -154,13 +160,13 @@ def window(scene_name, multirate, steps, checkpoint=None, label=""):
     clock.wrap(model, "advance", "collisions")
     clock.wrap(model, "_substep_loop", "DEM sub-steps")
     clock.wrap(settling, "step", "step")
-    history = []
-    pushes = []
+    history, pushes, frozen = [], [], []
     for _ in range(steps + 1):
-        before, count = dict(clock.seconds), model.stats["pushes"]
+        before, count, held = dict(clock.seconds), model.stats["pushes"], model.stats["frozen"]
         settling.step(state, run.dt)
         history.append({k: clock.seconds[k] - before[k] for k in before})
         pushes.append(model.stats["pushes"] - count if multirate else state.particles.n * model.substeps(run.dt)[0])
+        frozen.append(model.stats["frozen"] - held)
 
     def mean(key):
         return float(np.mean([h[key] for h in history[1:]]))
@@ -169,9 +175,9 @@ def window(scene_name, multirate, steps, checkpoint=None, label=""):
         save_checkpoint(Path(tmp) / "c.npz", state, settling.problem)
         output = (time.perf_counter() - start) / scene["output"]["checkpoint_every"]
     tc = scene["annulus"]["outer_radius"] / stokes_velocity(scene)
-    row = {"scene": scene_name, "window": label, "mode": "multi-rate" if multirate else "single-rate",
+    row = {"scene": scene_name, "window": label, "mode": MODES[mode],
            "spheres": state.particles.n, "t_over_tc": state.time / tc,
-           "steps": steps, "pushes_per_step": float(np.mean(pushes[1:])),
+           "steps": steps, "pushes_per_step": float(np.mean(pushes[1:])), "frozen_per_step": float(np.mean(frozen[1:])),
            "fluid": mean("fluid"), "particles": mean("step") - mean("fluid") - mean("collisions"),
            "DEM sub-steps": mean("DEM sub-steps"),
            "DEM multi-rate upkeep": mean("collisions") - mean("DEM sub-steps"),
@@ -185,30 +191,37 @@ def extrapolation(rows, full_steps=3440):
     """Lines estimating the full annulus_el0 run (``full_steps`` steps to t/tc = 1.2) in each mode.
 
     Single-rate: the start window's seconds a step, every step (its cost does not depend on the
-    bed). Multi-rate: the start window's seconds a step outside the sub-steps, every step, plus
-    the sub-steps' sphere pushes at the single-rate window's push rate (the same kernels on the
-    same 125,000 spheres), the pushes per sphere and step taken from the reduced runs of
-    annulus_multirate.csv, which cover the same t/tc (their mean over the run)."""
+    bed). Multi-rate, with and without sleep: the start window's seconds a step outside the
+    sub-steps, every step, plus the sub-steps' sphere updates at the single-rate window's push
+    rate (the same kernels on the same 125,000 spheres), per sphere and step as in the reduced
+    runs of annulus_multirate.csv in that mode, which cover the same t/tc (their mean over the
+    run). With sleep a frozen sphere's sub-step (held fixed among the active ones: its pair and
+    contact sums, no push) is costed as a push."""
     by = {(r["scene"], r["mode"]): r for r in rows}
-    single, multi = by.get(("annulus_el0", "single-rate")), by.get(("annulus_el0", "multi-rate"))
+    single = by.get(("annulus_el0", "single-rate"))
     runs = HERE / "annulus_multirate.csv"
-    if single is None or multi is None or not runs.exists():
+    if single is None or not runs.exists():
         return []
     with open(runs) as fh:
-        reduced = [r for r in csv.DictReader(fh) if r["mode"] == "multi"]
-    if not reduced:
-        return []
-    per_sphere = float(np.mean([json.loads(r["stats"])["pushes"] / (int(r["spheres"]) * int(r["steps"]))
-                                for r in reduced]))
+        reduced = list(csv.DictReader(fh))
     rate = single["pushes_per_step"] / single["DEM sub-steps"]
-    overhead = multi["total"] - multi["DEM sub-steps"]
-    multi_h = full_steps * (overhead + per_sphere * single["spheres"] / rate) / 3600
-    return [f"Full annulus_el0 run ({full_steps} steps to t/tc = 1.2), extrapolated: single-rate "
-            f"{full_steps * single['total'] / 3600:.1f} h ({single['total']:.1f} s a step at every stage); multi-rate "
-            f"{multi_h:.1f} h: {overhead:.2f} s a step outside the sub-steps (start window) plus "
-            f"{per_sphere:.0f} pushes per sphere and step (mean of {len(reduced)} reduced runs to t/tc = 1.2, against "
-            f"{single['pushes_per_step'] / single['spheres']:.0f} single-rate) at the single-rate window's "
-            f"{rate:.3g} pushes/s."]
+    lines = [f"Full annulus_el0 run ({full_steps} steps to t/tc = 1.2), extrapolated: single-rate "
+             f"{full_steps * single['total'] / 3600:.1f} h ({single['total']:.1f} s a step at every stage, "
+             f"{single['pushes_per_step'] / single['spheres']:.0f} pushes per sphere and step, {rate:.3g} pushes/s)."]
+    for mode in ("multi", "sleep"):
+        start, runs_of = by.get(("annulus_el0", MODES[mode])), [r for r in reduced if r["mode"] == mode]
+        if start is None or not runs_of:
+            continue
+        counts = [json.loads(r["stats"]) for r in runs_of]
+        per_step = [int(r["spheres"]) * int(r["steps"]) for r in runs_of]
+        pushes = float(np.mean([c["pushes"] / n for c, n in zip(counts, per_step)]))
+        frozen = float(np.mean([c.get("frozen", 0) / n for c, n in zip(counts, per_step)]))
+        overhead = start["total"] - start["DEM sub-steps"]
+        hours = full_steps * (overhead + (pushes + frozen) * single["spheres"] / rate) / 3600
+        lines.append(f"- {MODES[mode]}: {hours:.1f} h: {overhead:.2f} s a step outside the sub-steps (start window) "
+                     f"plus {pushes:.0f} pushes" + (f" and {frozen:.0f} frozen sub-steps" if mode == "sleep" else "")
+                     + f" per sphere and step (mean of {len(runs_of)} reduced runs to t/tc = 1.2).")
+    return lines
 
 
 def validation_lines():
@@ -230,27 +243,32 @@ def validation_lines():
              "| mode | seed | wall (s) | bed height (mm) | packing | pushes / sphere / step |",
              "|---|---|---|---|---|---|"]
     for r in rows:
-        pushes = json.loads(r["stats"]).get("pushes", float("nan")) / (int(r["spheres"]) * int(r["steps"]))
+        counts = json.loads(r["stats"])
+        pushes = counts.get("pushes", float("nan")) / (int(r["spheres"]) * int(r["steps"]))
+        if "frozen" in counts and r["mode"] == "sleep":
+            pushes = f"{pushes:.0f} + {counts['frozen'] / (int(r['spheres']) * int(r['steps'])):.0f} frozen"
         lines.append(f"| {r['mode']} | {r['seed']} | {float(r['wall_s']):.0f} | {float(r['bed_height_mm']):.3f} ± "
                      f"{float(r['bed_height_sem_mm']):.3f} | {float(r['packing']):.3f} ± "
-                     f"{float(r['packing_sem']):.3f} | {pushes:.0f} |")
+                     f"{float(r['packing_sem']):.3f} | {pushes if isinstance(pushes, str) else f'{pushes:.0f}'} |")
     lines.append("")
-    groups = {m: [r for r in rows if r["mode"] == m] for m in ("single", "multi")}
-    if all(groups.values()) and sum(map(len, groups.values())) >= 3:
+    for reference, mode in (("single", "multi"), ("multi", "sleep")):
+        groups = {m: [r for r in rows if r["mode"] == m] for m in (reference, mode)}
+        if not (all(groups.values()) and sum(map(len, groups.values())) >= 3):
+            continue
         for key, unit in (("bed_height_mm", "mm"), ("packing", "")):
             values = {m: np.array([float(r[key]) for r in g]) for m, g in groups.items()}
             residuals = np.concatenate([v - v.mean() for v in values.values()])
             pooled = np.sqrt(residuals @ residuals / (residuals.size - 2))
             error = pooled * np.sqrt(sum(1 / v.size for v in values.values()))
-            diff = values["multi"].mean() - values["single"].mean()
-            lines.append(f"- {key}: multi-rate minus single-rate {diff:+.4f} {unit}; seed-to-seed std dev (pooled) "
-                         f"{pooled:.4f} {unit}; tolerance 3 standard errors of the difference = {3 * error:.4f} "
-                         f"{unit}: {'within' if abs(diff) <= 3 * error else 'OUTSIDE'}.")
+            diff = values[mode].mean() - values[reference].mean()
+            lines.append(f"- {key}: {MODES[mode]} minus {MODES[reference]} {diff:+.4f} {unit}; seed-to-seed std dev "
+                         f"(pooled) {pooled:.4f} {unit}; tolerance 3 standard errors of the difference = "
+                         f"{3 * error:.4f} {unit}: {'within' if abs(diff) <= 3 * error else 'OUTSIDE'}.")
         walls = {m: np.mean([float(r["wall_s"]) for r in g]) for m, g in groups.items()}
-        lines.append(f"- wall time: single-rate / multi-rate = {walls['single'] / walls['multi']:.2f} (means; the "
-                     "runs were made at different moments of a shared machine, load in the csv).")
+        lines.append(f"- wall time: {MODES[reference]} / {MODES[mode]} = {walls[reference] / walls[mode]:.2f} (means; "
+                     "the runs were made at different moments of a shared machine, load in the csv).")
     mppic = [r for r in rows if r["mode"] == "mppic"]
-    dem = [r for r in rows if r["mode"] in ("single", "multi")]
+    dem = [r for r in rows if r["mode"] in ("single", "multi", "sleep")]
     if mppic and dem:
         mean = {key: (np.mean([float(r[key]) for r in mppic]), np.mean([float(r[key]) for r in dem]))
                 for key in ("bed_height_mm", "packing", "wall_s")}
@@ -270,12 +288,14 @@ def write_speed(rows, notes):
              f"Produced by `benchmarks/bench_annulus.py speed`. {notes['machine']}. Load average "
              f"{notes['load_before']} before, {notes['load_after']} after (other jobs shared the 2 cores). Both modes "
              "advanced from the same state in one process; seconds per fluid step, mean over the window after its "
-             "first step; pushes = sphere sub-step updates per fluid step (a free sphere's one exact push counts 1).",
-             "", "| scene | window | mode | spheres | t/tc | pushes / step | " + " | ".join(PHASES) + " | total |",
-             "|---|---|---|---|---|---|" + "---|" * (len(PHASES) + 1)]
+             "first step; pushes = sphere sub-step updates per fluid step (a free sphere's one exact push counts 1); "
+             "frozen = sub-steps of sleeping spheres held fixed among the active ones (contact sums, no push).",
+             "", "| scene | window | mode | spheres | t/tc | pushes / step | frozen / step | " + " | ".join(PHASES)
+             + " | total |", "|---|---|---|---|---|---|---|" + "---|" * (len(PHASES) + 1)]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['window']} | {r['mode']} | {r['spheres']} | {r['t_over_tc']:.2f} | "
-                     f"{r['pushes_per_step']:.3g} | " + " | ".join(f"{r[p]:.3f}" for p in PHASES)
+                     f"{r['pushes_per_step']:.3g} | {r.get('frozen_per_step', 0):.3g} | "
+                     + " | ".join(f"{r[p]:.3f}" for p in PHASES)
                      + f" | **{r['total']:.3f}** |")
     lines += ["", *notes["extra"], "", *validation_lines()]
     page = HERE / "scenes_speed.md"
@@ -290,7 +310,7 @@ def main(argv=None):
     sub = parser.add_subparsers(dest="command", required=True)
     val = sub.add_parser("validate", help="reduced annulus runs to t/tc = 1.2")
     val.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
-    val.add_argument("--mode", choices=["single", "multi", "mppic"], required=True)
+    val.add_argument("--mode", choices=["single", "multi", "sleep", "mppic"], required=True)
     val.add_argument("--end", type=float, default=1.2, help="t / tc at the end")
     val.add_argument("--checkpoint", type=Path, help="write each run's final state here (_seed<n> added)")
     spd = sub.add_parser("speed", help="seconds per step by phase, both modes, same state")
@@ -313,8 +333,9 @@ def main(argv=None):
         rows = []
         windows = [("annulus_el0", "start", None)] + ([("annulus_small", "late", args.late)] if args.late else [])
         for name, label, checkpoint in windows:
-            for multirate, steps in ((False, args.steps_single), (True, args.steps_multi)):
-                rows.append(window(name, multirate, steps, checkpoint, label))
+            for mode, steps in (("single", args.steps_single), ("multi", args.steps_multi),
+                                ("sleep", args.steps_multi)):
+                rows.append(window(name, mode, steps, checkpoint, label))
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
         extra = extrapolation(rows) + args.note
         print("\n".join(extra))

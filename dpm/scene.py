@@ -260,6 +260,11 @@ def describe_schema() -> str:
         for key, (kind, default, doc) in keys.items():
             shown = "required" if default is REQUIRED else f"default {default!r}"
             lines.append(f"  {key:24s} {getattr(kind, '__name__', kind):9s} {shown:22s} {doc}")
+    from dpm.collisions import available, parameter_docs
+    for model in available():
+        lines.append(f"[collisions.parameters]  (collisions.model = \"{model}\")")
+        for key, default, kind, doc in parameter_docs(model):
+            lines.append(f"  {key:24s} {kind:22s} default {default!r:14s} {doc}")
     lines.append("[boundaries]  (optional) face = {kind, flow_rate (m^3/s), pressure (Pa)}; faces x-, x+, y-, y+, z-, z+")
     lines.append("[[walls]]     (optional) {type = plane | cylinder, ...} (dpm.walls)")
     return "\n".join(lines)

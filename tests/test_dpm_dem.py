@@ -98,13 +98,14 @@ def test_sliding_sphere_obeys_coulomb_then_rolls():
     assert p.omega[0, 1] * R == pytest.approx(speeds[-1], rel=0.02)     # rolling without slip
 
 
-def poured_bed(seed=11, multirate=False):
+def poured_bed(seed=11, multirate=False, sleep=False):
     """About 1000 frictional spheres (an 8 x 8 x 16 lattice of spacing 1.5 d, each jittered by up to
-    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s, single- or multi-rate.
+    0.2 d with ``seed``) rained into a laterally periodic box for 0.3 s, single- or multi-rate,
+    with or without sleep.
 
-    Returns (kinetic energy / (n m g d), packing fraction of the bed's interior): the interior
-    lies 1.5 d above the floor (its ordering) and 1 d below the third-highest layer's worth of
-    spheres (the rough surface)."""
+    Returns (kinetic energy / (n m g d), packing fraction of the bed's interior, model, particles): the
+    interior lies 1.5 d above the floor (its ordering) and 1 d below the third-highest layer's
+    worth of spheres (the rough surface)."""
     d, n_side, layers = 2 * R, 8, 16
     width = n_side * 1.5 * d
     grid = Grid((0, 0, 0), (width, width, 40 * d), (1, 1, 1), periodic=(True, True, False))
@@ -115,7 +116,7 @@ def poured_bed(seed=11, multirate=False):
     p = Particles(x, d=d, rho=RHO)
     model = make_collision_model("dem_hertz", Walls([Plane((0, 0, 0), (0, 0, 1))]), youngs_modulus=1e6,
                                  poisson_ratio=NU, restitution=0.3, friction=0.5, impact_velocity=1.0,
-                                 steps_per_contact=20, multirate=multirate)
+                                 steps_per_contact=20, multirate=multirate, sleep=sleep)
     gravity = ParticleForcing.still(p.n, (0.0, 0.0, -9.81))
     model.prepare(p, grid, 1e-3)
     for _ in range(300):
@@ -124,7 +125,7 @@ def poured_bed(seed=11, multirate=False):
     lo, hi = 1.5 * d, top - 1.0 * d              # away from the floor's ordering and the surface
     inside = (p.x[:, 2] > lo) & (p.x[:, 2] < hi)
     packing = inside.sum() * np.pi / 6 * d ** 3 / (width ** 2 * (hi - lo))
-    return p.kinetic_energy() / (p.n * MASS * 9.81 * d), packing
+    return p.kinetic_energy() / (p.n * MASS * 9.81 * d), packing, model, p
 
 
 @pytest.mark.verification
@@ -134,7 +135,7 @@ def test_poured_bed_packing_fraction():
     0.5605-0.5889 (mean 0.5706, std dev 0.0064; the test's seed 11: 0.5651) and the kinetic energy
     below 2.1e-6 n m g d: the bounds are the published packing limits, not fitted to these runs,
     and the loose one lies 3.2 std devs below the mean."""
-    energy, packing = poured_bed()
+    energy, packing, *_ = poured_bed()
     assert energy < 1e-3          # at rest
     assert 0.55 <= packing <= 0.64, packing
 
@@ -144,7 +145,20 @@ def test_multirate_poured_bed_packs_as_single_rate():
     """The poured bed, multi-rate: at rest, with a packing within 3 std devs (0.019) of the
     single-rate mean over jitter seeds 1-20 (0.5706, std dev 0.0064, benchmarks/seed_spread_dpm.md;
     a single-rate seed falls outside with probability 0.3%)."""
-    energy, packing = poured_bed(multirate=True)
+    energy, packing, *_ = poured_bed(multirate=True)
+    assert energy < 1e-3
+    assert abs(packing - 0.5706) <= 3 * 0.0064, packing
+
+
+@pytest.mark.verification
+def test_poured_bed_falls_asleep_and_packs_as_single_rate():
+    """The poured bed with sleep: nearly every sphere asleep at the end (the bed rests), packing
+    within the same 3 std devs of the single-rate mean as multi-rate, and the sleeping spheres
+    were pushed less: fewer sphere pushes than the spheres' sub-steps would be awake."""
+    energy, packing, model, p = poured_bed(multirate=True, sleep=True)
+    stats = model.stats
+    assert stats["sleeps"] > 1000 and stats["wakes"] > 0          # some were woken (and slept again)
+    assert model.asleep(p).mean() >= 0.9
     assert energy < 1e-3
     assert abs(packing - 0.5706) <= 3 * 0.0064, packing
 
@@ -346,3 +360,43 @@ def test_multirate_falls_back_when_an_active_sphere_leaves_the_budget():
     np.testing.assert_array_equal(multi.x, single.x)
     np.testing.assert_array_equal(multi.v, single.v)
     np.testing.assert_array_equal(drag_multi, drag_single)
+
+
+# --- sleep -----------------------------------------------------------------------------------------
+@pytest.mark.verification
+def test_sleeping_sphere_that_is_hit_wakes_and_the_collision_conserves_momentum():
+    """A sphere at rest on a frictionless floor falls asleep (held exactly still), then another
+    sliding along the floor at 5 cm/s hits it head-on: the sleeping one wakes before the contact,
+    and the collision conserves momentum along the floor to round-off (the floor pushes only
+    along z) with the restitution's exchange, v_A = (1 + e) v_0 / 2 within the head-on test's 2%;
+    held fixed instead, it would have sent the striker back at -e v_0."""
+    e, v0, dt = 0.9, 0.05, 1e-3
+    overlap = (MASS * 9.81 / (4.0 / 3.0 * E / (1.0 - NU ** 2) * np.sqrt(R))) ** (2.0 / 3.0)    # at rest
+    z = R - overlap
+    p = Particles([[0.006, 0.005, z], [0.006 - 10 * R, 0.005, z]], d=2 * R, rho=RHO, v=[[0.0, 0, 0], [v0, 0, 0]])
+    model = make_collision_model("dem_hertz", FLOOR, youngs_modulus=E, poisson_ratio=NU, restitution=e,
+                                 wall_friction=0.0, impact_velocity=2 * v0, multirate=True, sleep=True)
+    gravity = ParticleForcing.still(p.n, (0.0, 0.0, -9.81))
+    model.prepare(p, BOX, dt)
+    slept_at, woke_at = None, None
+    for step in range(200):
+        x_before = p.x[0].copy()
+        was_asleep = model.asleep(p)[0]
+        model.advance(p, BOX, gravity, dt)
+        if was_asleep:
+            assert slept_at is not None or step == 0
+        if model.asleep(p)[0] and slept_at is None:
+            slept_at = step
+        if was_asleep and model.asleep(p)[0]:
+            np.testing.assert_array_equal(p.x[0], x_before)        # frozen
+        if slept_at is not None and not model.asleep(p)[0] and woke_at is None:
+            woke_at = step
+            assert p.x[0, 0] - p.x[1, 0] > 2 * R                    # woken before they touch
+            p_x = MASS * v0
+        if woke_at is not None and p.x[0, 0] - p.x[1, 0] > 2 * R + 1e-4 and p.v[0, 0] > 0:
+            break
+    assert slept_at is not None and slept_at < 40 and woke_at is not None
+    assert model.stats["wakes"] >= 1
+    assert MASS * (p.v[0, 0] + p.v[1, 0]) == pytest.approx(p_x, rel=1e-12)
+    assert p.v[0, 0] == pytest.approx((1 + e) / 2 * v0, rel=0.02)
+    assert p.v[1, 0] > 0

@@ -75,6 +75,10 @@ def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
 @pytest.mark.parametrize("model, parameters, state", [
     ("dem_hertz", "impact_velocity = 0.05\n", ("spring", "wall_spring", "x_built")),
     ("dem_hertz", "impact_velocity = 0.05\nmultirate = true\n", ("spring", "wall_spring", "multirate_stats")),
+    # sleep: the first spheres on the floor fall asleep before the split (sleep_steps 2)
+    ("dem_hertz", "impact_velocity = 0.05\nmultirate = true\nsleep = true\nsleep_steps = 2\nsleep_speed = 2e-3\n",
+     ("sleep_asleep", "spring", "wall_spring", "sleep_quiet", "sleep_rest", "sleep_wall", "sleep_pair_keys",
+      "sleep_pair_springs", "multirate_stats")),
     ("mppic", "", ("step",))])
 def test_collision_model_resumes_bit_identically(tmp_path, model, parameters, state):
     # 200 spheres packed at ~1.1 d fall onto the floor: with DEM, sliding contacts with tangential
@@ -157,6 +161,14 @@ BAD_SCENES = {
                                  'placement = "random"': 'placement = "random"\nregion_lower = [0.0, 0.0, 0.0]'},
                                 "inside wall"),
 }
+_DEM = '[collisions]\nmodel = "dem_hertz"\n[collisions.parameters]\nmultirate = {multirate}\n{key}\n\n[time]'
+for _key, _multirate, _expected in (("sleep = 1", "true", "sleep must be true or false, got 1"),
+                                    ("sleep = true", "false", "sleep must be false unless multirate = true"),
+                                    ("sleep_speed = -1.0", "true", "sleep_speed must be > 0 m/s"),
+                                    ("sleep_steps = 0", "true", "sleep_steps must be an integer >= 1"),
+                                    ("wake_acceleration = 0.1", "true", "wake_acceleration must be > "
+                                                                        "sleep_acceleration")):
+    BAD_SCENES[f"dem {_key}"] = ({"[time]": _DEM.format(multirate=_multirate, key=_key)}, _expected)
 
 
 @pytest.mark.unit

@@ -210,3 +210,14 @@ def test_keys_prints_every_stop_key_with_its_units(capsys):
     section = out[out.index("[stop]"):].split("\n[")[0]
     assert all(key in section for key in SCHEMA["stop"])
     assert "U_Stokes = (rho_p - rho_f) |g| d^2 / (18 eta_0)" in section and ", s" in section and ", m" in section
+
+
+@pytest.mark.unit
+def test_keys_prints_the_dem_sleep_keys_with_their_units(capsys):
+    assert main(["keys"]) == 0
+    out = capsys.readouterr().out
+    section = out[out.index('(collisions.model = "dem_hertz")'):].split("\n[")[0]
+    for key, unit in (("sleep", "bool"), ("sleep_speed", "m/s"), ("sleep_acceleration", "m/s^2"),
+                      ("sleep_steps", "int"), ("wake_acceleration", "m/s^2"), ("multirate", "bool")):
+        line = next(row for row in section.splitlines() if row.split()[0] == key)
+        assert unit in line and "default" in line, line

@@ -110,6 +110,32 @@ def available() -> list[str]:
     return ["none"] + sorted(m.name for m in pkgutil.iter_modules(__path__))
 
 
+def parameter_docs(name: str) -> list[tuple[str, object, str, str]]:
+    """(key, default, type and unit, meaning) of each ``[collisions.parameters]`` key of the model
+    ``name``, from its class's signature and the numpy-style Parameters section of its docstring
+    (for ``dpm-settle keys``; ``walls`` is the scene's, not a parameter)."""
+    import inspect
+    cls = CollisionModel if name == "none" else importlib.import_module(f"{__name__}.{name}").MODEL
+    lines = inspect.getdoc(cls).splitlines()
+    start = lines.index("Parameters") + 2
+    docs, entry = {}, None
+    for line in lines[start:]:
+        if line and not line.startswith(" "):
+            if " : " not in line:
+                break
+            keys, kind = line.split(" : ", 1)
+            entry = [kind, ""]
+            docs.update((key, entry) for key in keys.split(", "))     # "a, b : float" documents both
+        elif entry is not None:
+            entry[1] = (entry[1] + " " + line.strip()).strip()
+    out = []
+    for key, parameter in inspect.signature(cls).parameters.items():
+        if key != "walls":
+            kind, meaning = docs.get(key, ("", ""))
+            out.append((key, parameter.default, kind, meaning))
+    return out
+
+
 def make_collision_model(name: str, walls: Walls | None = None, **params) -> CollisionModel:
     """The collision model registered as ``name``, built with the scene's ``params``."""
     if name == "none":

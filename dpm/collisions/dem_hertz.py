@@ -43,6 +43,26 @@ over ``steps_per_contact``; the period 2 pi sqrt(m* / k_n) of the stiffest curre
 ``steps_per_contact`` (resolved, and far inside symplectic Euler's stability limit h < 2 / omega).
 It is decided afresh each fluid step from the state at its start, which a checkpoint holds.
 
+Sleep (``sleep = true``, multi-rate only): a sphere resting in a bed is frozen. After a fluid step
+an awake sphere that touches a sphere or a wall, moves slower than ``sleep_speed`` (m/s) and
+whose last sub-step's acceleration is below ``sleep_acceleration`` (m/s^2) counts a quiet step;
+after ``sleep_steps`` quiet steps in a row it falls asleep at rest (v = omega = 0, a momentum of
+at most m ``sleep_speed`` dropped) and is no longer moved. Its contacts are kept: a sleeping
+sphere within reach of an awake active one (the *edge*), and every sleeping sphere touching the
+edge, join the active spheres' sub-steps held fixed, so that the awake spheres feel them as
+obstacles and the edge's load (contacts, fluid forcing and the drag at rest) is summed in full;
+the tangential and wall springs of contacts between sleeping spheres are remembered by id pair
+while they are out of the list. A sleeping sphere wakes (at rest) when
+- an awake sphere faster than ``sleep_speed``, not touching it yet, is within its own budget
+  ``MARGIN`` dt V_i of it at the start of a step (it could hit it during the step: the collision is
+  then between two awake spheres and conserves momentum);
+- held on the edge, its load at the end of a step exceeds ``wake_acceleration`` (m/s^2, the
+  acceleration it would get if released: its contact forces have changed);
+- its fluid forcing a + inv_tau u_f has changed by more than ``wake_acceleration`` since it fell
+  asleep (its other contacts are frozen, so this is its only other change of load).
+A sleeping sphere's drag on the fluid is the drag at rest, m inv_tau u_f. A fallback step wakes
+every sphere. The per-id sleep state is in the checkpoint.
+
 Neighbours: a Verlet list with a skin, built on cell-sorted particles with a 13-cell half stencil
 (each pair once), rebuilt when some particle has moved more than half the skin or the particle
 set changed (``Particles.epoch``); tangential springs are carried across rebuilds by particle id.
@@ -371,28 +391,83 @@ def _moved(x, x_ref, p, box, periodic, lim2):
 
 @numba.njit(**_JIT_FORCES)
 def forces_and_move(x, v, omega, radius, mass, walls, wall_spring, coef, row_start, tr_start, tr_pair, pair_force,
-                    pair_arm, uf, inv_tau, accel_ext, h, drag_sum, origin, spacing, shape, periodic, box, x_ref, limit):
+                    pair_arm, uf, inv_tau, accel_ext, h, drag_sum, origin, spacing, shape, periodic, box, x_ref, limit,
+                    frozen, load):
     """The rest of a sub-step after :func:`pair_forces`, one pass over the spheres: each one's
     contact acceleration (:func:`_contact_acceleration`) and angular velocity, the symplectic
     push over ``h`` with ``accel_ext`` and the contacts (:func:`dpm.kernels.push_one`, drag
     integrated exactly), its drag force (N) added to ``drag_sum``, the periodic wrap
     (:func:`dpm.kernels.wrap_one`) and the Verlet list's check: returns whether some sphere is
     now more than ``limit`` (m) from ``x_ref``. One pass, not a gather writing accelerations
-    and a push reading them back (1.067x on the bench's packed bed)."""
+    and a push reading them back (1.067x on the bench's packed bed).
+
+    A ``frozen`` sphere (asleep, an obstacle held fixed) is not moved and its angular velocity
+    stays; its drag is the drag at rest, m inv_tau u_f. ``load`` (n, 3), m/s^2, gets each sphere's
+    acceleration over this sub-step: (v_new - v_old) / h, or for a frozen one what its loads
+    (contacts, ``accel_ext``, the drag at rest) would give it."""
     estar_w, gstar_w, alpha, mu_w = coef[2], coef[3], coef[4], coef[6]
     ratio_w = np.sqrt(6.0 * gstar_w / estar_w)
     moved = 0
     inv_h = 1.0 / h
     for p in prange(x.shape[0]):
+        held = frozen[p]
+        # a frozen sphere's springs and spin advance over no time
         contact = _contact_acceleration(p, x, v, omega, radius, mass, walls, wall_spring, estar_w, gstar_w, ratio_w,
-                                        alpha, mu_w, h, row_start, tr_start, tr_pair, pair_force, pair_arm)
-        phi1, phi2, decay = kernels._exponential_factors(h * inv_tau[p])
-        for c in range(3):
-            drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + contact[c],
-                                                         phi1, phi2, decay, h, inv_h, False)
-        kernels.wrap_one(x, p, origin, spacing, shape, periodic)
-        moved += _moved(x, x_ref, p, box, periodic, limit * limit)
+                                        alpha, mu_w, 0.0 if held else h, row_start, tr_start, tr_pair, pair_force,
+                                        pair_arm)
+        if held:
+            for c in range(3):
+                drag_sum[p, c] += mass[p] * inv_tau[p] * uf[p, c]
+                load[p, c] = contact[c] + accel_ext[p, c] + inv_tau[p] * uf[p, c]
+        else:
+            phi1, phi2, decay = kernels._exponential_factors(h * inv_tau[p])
+            for c in range(3):
+                v_old = v[p, c]
+                drag_sum[p, c] += mass[p] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p],
+                                                             accel_ext[p, c] + contact[c], phi1, phi2, decay, h, inv_h,
+                                                             False)
+                load[p, c] = (v[p, c] - v_old) * inv_h
+            kernels.wrap_one(x, p, origin, spacing, shape, periodic)
+            moved += _moved(x, x_ref, p, box, periodic, limit * limit)
     return moved > 0
+
+
+@numba.njit(**_JIT_PAR)
+def _pair_overlaps(x, radius, box, periodic, pair_row, partner, overlap):
+    """R_i + R_j - |x_j - x_i| (m) of each pair (``pair_row``, ``partner``), in place."""
+    for k in prange(partner.shape[0]):
+        i, j = pair_row[k], partner[k]
+        d0, d1, d2 = _separation(x, i, x, j, box, periodic)
+        overlap[k] = radius[i] + radius[j] - np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@numba.njit(**_JIT)
+def _time_bounds(pair_row, partner, overlap, radius, mass, speed, gaps, budget, e_pp, e_pw):
+    """(shortest Hertz impact time (s) of :func:`hertz_contact_time` at the closing-speed bounds
+    ``speed`` (m/s), shortest period 2 pi sqrt(m* / k_n) of a current contact (s)) over the pairs
+    within reach and the walls within ``budget`` (m) of each sphere (``gaps`` (n, n_walls), m);
+    a pair or sphere at rest gives no impact bound. A loop, not numpy over every pair (its
+    temporaries cost more than the pass)."""
+    impact, period = np.inf, np.inf
+    for k in range(partner.shape[0]):
+        i, j = pair_row[k], partner[k]
+        rstar = radius[i] * radius[j] / (radius[i] + radius[j])
+        mstar = mass[i] * mass[j] / (mass[i] + mass[j])
+        closing = speed[i] + speed[j]
+        if closing > 0.0:
+            impact = min(impact, (mstar * mstar / (rstar * e_pp * e_pp * closing)) ** 0.2)
+        if overlap[k] > 0.0:
+            period = min(period, 2.0 * np.pi * np.sqrt(mstar / (4.0 / 3.0 * e_pp * np.sqrt(rstar * overlap[k]))))
+    for i in range(gaps.shape[0]):
+        near = False
+        for w in range(gaps.shape[1]):
+            near = near or gaps[i, w] <= budget
+            if gaps[i, w] < 0.0:
+                period = min(period, 2.0 * np.pi * np.sqrt(mass[i] / (4.0 / 3.0 * e_pw
+                                                                      * np.sqrt(radius[i] * -gaps[i, w]))))
+        if near and speed[i] > 0.0:
+            impact = min(impact, (mass[i] * mass[i] / (radius[i] * e_pw * e_pw * speed[i])) ** 0.2)
+    return HERTZ_CONTACT_TIME * impact, period
 
 
 @numba.njit(**_JIT)
@@ -442,6 +517,18 @@ class HertzDEM(CollisionModel):
     multirate : bool
         Sub-step only the spheres near a contact, with a sub-step from the speeds present (see
         the module docstring); false: every sphere at the fixed largest stable step.
+    sleep : bool
+        Freeze the spheres resting in a bed until something disturbs them (module docstring);
+        needs ``multirate``.
+    sleep_speed : float, m/s
+        Largest speed of a quiet sphere, and the speed above which an awake sphere wakes a
+        sleeping one it may reach (> 0).
+    sleep_acceleration : float, m/s^2
+        Largest acceleration of a quiet sphere over its last sub-step (> 0).
+    sleep_steps : int
+        Quiet fluid steps in a row before a sphere falls asleep (>= 1).
+    wake_acceleration : float, m/s^2
+        Change of load (as an acceleration) that wakes a sleeping sphere (> sleep_acceleration).
     """
 
     name = "dem_hertz"
@@ -449,7 +536,8 @@ class HertzDEM(CollisionModel):
     def __init__(self, walls=None, youngs_modulus=5e6, poisson_ratio=0.3, restitution=0.9, friction=0.5,
                  wall_youngs_modulus=None, wall_poisson_ratio=None, wall_friction=None, skin=0.1,
                  impact_velocity=1.0, steps_per_contact=50, rayleigh_fraction=0.2, dt=None, max_overlap=0.05,
-                 multirate=False):
+                 multirate=False, sleep=False, sleep_speed=4e-4, sleep_acceleration=1.0, sleep_steps=10,
+                 wake_acceleration=10.0):
         super().__init__(walls)
         e_w = youngs_modulus if wall_youngs_modulus is None else wall_youngs_modulus
         nu_w = poisson_ratio if wall_poisson_ratio is None else wall_poisson_ratio
@@ -465,7 +553,16 @@ class HertzDEM(CollisionModel):
                   ("rayleigh_fraction", rayleigh_fraction, 0 < rayleigh_fraction <= 1, "in (0, 1]"),
                   ("dt", dt, dt is None or dt > 0, "> 0 s"),
                   ("max_overlap", max_overlap, 0 <= max_overlap < 0.5, "in [0, 0.5)"),
-                  ("multirate", multirate, isinstance(multirate, bool), "true or false"))
+                  ("multirate", multirate, isinstance(multirate, bool), "true or false"),
+                  ("sleep", sleep, isinstance(sleep, bool), "true or false"),
+                  ("sleep", sleep, multirate is True or not sleep, "false unless multirate = true"),
+                  ("sleep_speed", sleep_speed, _number(sleep_speed) and sleep_speed > 0, "> 0 m/s"),
+                  ("sleep_acceleration", sleep_acceleration, _number(sleep_acceleration) and sleep_acceleration > 0,
+                   "> 0 m/s^2"),
+                  ("sleep_steps", sleep_steps, isinstance(sleep_steps, int) and not isinstance(sleep_steps, bool)
+                   and sleep_steps >= 1, "an integer >= 1"),
+                  ("wake_acceleration", wake_acceleration, _number(wake_acceleration) and _number(sleep_acceleration)
+                   and wake_acceleration > sleep_acceleration, "> sleep_acceleration m/s^2"))
         for name, value, ok, valid in checks:
             if not ok:
                 raise CollisionModelError(f"dem_hertz: {name} must be {valid}, got {value}")
@@ -474,6 +571,15 @@ class HertzDEM(CollisionModel):
         self.skin, self.impact_velocity = float(skin), float(impact_velocity)
         self.steps_per_contact, self.rayleigh_fraction = int(steps_per_contact), float(rayleigh_fraction)
         self.fixed_dt, self.max_overlap, self.multirate = dt, float(max_overlap), multirate
+        self.sleep, self.sleep_steps = sleep, sleep_steps
+        self.sleep_speed, self.sleep_acceleration = float(sleep_speed), float(sleep_acceleration)
+        self.wake_acceleration = float(wake_acceleration)
+        #: per particle id: asleep, quiet steps in a row, the fluid forcing a_ext + inv_tau u_f
+        #: (m/s^2) when it fell asleep, its wall springs (m); and the springs of contacts between
+        #: sleeping spheres by id pair (:meth:`_remember_springs`)
+        self._sleep = dict(asleep=np.zeros(0, bool), quiet=np.zeros(0, np.int64), rest=np.zeros((0, 3)),
+                           wall=np.zeros((0, len(self.walls), 3)))
+        self._frozen_keys, self._frozen_springs = np.empty(0, np.int64), np.empty((0, 3))
         e_pp = 1.0 / (2.0 * (1.0 - poisson_ratio ** 2) / youngs_modulus)
         g_pp = 1.0 / (4.0 * (2.0 - poisson_ratio) * (1.0 + poisson_ratio) / youngs_modulus)
         e_pw = 1.0 / ((1.0 - poisson_ratio ** 2) / youngs_modulus + (1.0 - nu_w ** 2) / e_w)
@@ -485,8 +591,11 @@ class HertzDEM(CollisionModel):
         self._list = None
         self.rebuilds = 0
         #: multi-rate counts: fluid steps, fallbacks to single-rate, sphere pushes (sub-steps of
-        #: the active spheres plus one a free sphere), active spheres and sub-steps summed over steps
-        self.stats = dict.fromkeys(("steps", "fallbacks", "pushes", "active", "substeps"), 0)
+        #: the moving active spheres plus one a free sphere), moving active spheres and sub-steps
+        #: summed over steps; with sleep: frozen sphere sub-steps (held fixed among the active
+        #: ones), sleeping spheres summed over steps, spheres that fell asleep, that woke
+        self.stats = dict.fromkeys(("steps", "fallbacks", "pushes", "active", "substeps", "frozen", "asleep",
+                                    "sleeps", "wakes"), 0)
 
     # --- step size ---------------------------------------------------------------------------
     def stable_step(self, particles) -> tuple[float, str]:
@@ -545,14 +654,18 @@ class HertzDEM(CollisionModel):
             return self._substep_loop(particles, mass, grid, forcing.uf, forcing.inv_tau, forcing.accel,
                                       *self.substeps(dt))
 
-    def _substep_loop(self, body, mass, grid, uf, inv_tau, accel, n_sub, h, budget=None):
+    def _substep_loop(self, body, mass, grid, uf, inv_tau, accel, n_sub, h, budget=None, frozen=None, load=None):
         """The sub-steps of ``body`` (the particles or an :class:`_Active` subset): the pair forces
         (:func:`pair_forces`), then one pass over the spheres (:func:`forces_and_move`) that sums
         them, adds the walls, pushes, sums the drag, wraps and tells whether the list is stale for
         the next sub-step. Returns the mean drag (n, 3), N; or None, with ``budget`` (m) given, as
         soon as a list rebuild finds a sphere more than ``budget`` less half the skin from where it
-        started (then some sphere may have been further than ``budget``)."""
+        started (then some sphere may have been further than ``budget``). ``frozen`` (n,) bool:
+        spheres held fixed (asleep); ``load`` (n, 3) gets the last sub-step's accelerations
+        (m/s^2, :func:`forces_and_move`)."""
         radius = body.radius
+        frozen = np.zeros(body.n, np.bool_) if frozen is None else frozen
+        load = np.empty((body.n, 3)) if load is None else load
         drag_sum = np.zeros((body.n, 3))
         origin, spacing, shape, periodic = grid.as_arrays()
         stale = self._stale(body)
@@ -570,43 +683,66 @@ class HertzDEM(CollisionModel):
             stale = forces_and_move(body.x, body.v, body.omega, radius, mass, self.walls.packed,
                                     self._wall_spring, self.coef, row_start, tr_start, tr_pair, pair_force, pair_arm,
                                     uf, inv_tau, accel, h, drag_sum, origin, spacing, shape,
-                                    periodic, self._box, self._x_built, 0.5 * self._skin_length)
+                                    periodic, self._box, self._x_built, 0.5 * self._skin_length, frozen, load)
         return drag_sum / n_sub
 
     # --- multi-rate stepping (module docstring) -------------------------------------------------
     def _multirate_step(self, particles, grid, forcing, dt):
-        """One fluid step: the active spheres sub-stepped, the free ones in one exact push."""
+        """One fluid step: the active spheres sub-stepped, the free ones in one exact push, the
+        sleeping ones (``sleep``) left where they are, those next to awake active spheres held
+        fixed among them."""
         mass = particles.rho * particles.particle_volume
-        speed = free_speed_bound(particles.v, forcing, dt)
-        budget = max(MARGIN * dt * float(speed.max(initial=0.0)), self._skin_length)
+        n = particles.n
+        bound = free_speed_bound(particles.v, forcing, dt)
+        # the budget counts the sleeping spheres too: any of them may wake below
+        budget = max(MARGIN * dt * float(bound.max(initial=0.0)), self._skin_length)
+        asleep = self.asleep(particles) if self.sleep else np.zeros(n, bool)
         row_start, partner = self._pairs(particles.x, particles.radius, 2.0 * budget, grid)
-        pair_row = np.repeat(np.arange(particles.n), np.diff(row_start))
+        pair_row = np.repeat(np.arange(n), np.diff(row_start))
+        overlap = np.empty(partner.shape[0])
+        _pair_overlaps(particles.x, particles.radius, self._box, self._periodic, pair_row, partner, overlap)
         gaps = self.walls.distances(particles.x) - particles.radius[:, None]
-        active = np.zeros(particles.n, bool)
+        active = np.zeros(n, bool)
         active[pair_row] = active[partner] = True
         active |= np.any(gaps <= budget, axis=1)
-        index, free = np.flatnonzero(active), np.flatnonzero(~active)
-        n_sub, h = self._active_substeps(particles, mass, speed, pair_row, partner, gaps, budget, dt)
+        frozen_all = edge = np.zeros(n, bool)
+        slept = asleep                               # at the start: their remembered springs hold
+        if asleep.any():
+            asleep, frozen_all, edge = self._wake(particles, forcing, asleep, active, pair_row, partner, overlap,
+                                                  MARGIN * dt * bound)
+        speed = np.where(asleep, 0.0, bound)        # a sleeping sphere stays put
+        body_mask = (active & ~asleep) | frozen_all
+        index, free = np.flatnonzero(body_mask), np.flatnonzero(~active & ~asleep)
+        n_sub, h = self._active_substeps(particles, mass, speed, pair_row, partner, overlap, gaps, budget, dt)
         before = (self._list, self._wall_spring, self._x_built, self._ids_built, self._epoch, self.rebuilds)
         body = _Active(particles, index)
         self._rebuild(body, grid)
+        frozen = frozen_all[index]
+        if self.sleep:
+            self._recall_springs(body, slept[index])
+        load = np.zeros((index.size, 3))
         drag_active = np.empty((0, 3))
         if index.size:
             with kernels.threads_for(index.size):
                 drag_active = self._substep_loop(body, mass[index], grid, forcing.uf[index], forcing.inv_tau[index],
-                                                 forcing.accel[index], n_sub, h, budget if free.size else None)
+                                                 forcing.accel[index], n_sub, h, budget if free.size else None,
+                                                 frozen, load)
         self.stats["steps"] += 1
         if drag_active is None:
-            # an active sphere went beyond the budget: the whole step again, single-rate
+            # an active sphere went beyond the budget: the whole step again, single-rate, all awake
             (self._list, self._wall_spring, self._x_built, self._ids_built, self._epoch, self.rebuilds) = before
             self._rebuild(particles, grid)
+            if self.sleep:
+                self._recall_springs(particles, slept)
+                self._set_asleep(particles, np.zeros(n, bool))
+                self._frozen_keys, self._frozen_springs = np.empty(0, np.int64), np.empty((0, 3))
             self.stats["fallbacks"] += 1
             n_all = self.substeps(dt)[0]
-            self.stats["pushes"] += particles.n * n_all
-            self.stats["active"] += particles.n
+            self.stats["pushes"] += n * n_all
+            self.stats["active"] += n
             self.stats["substeps"] += n_all
             return self._single_rate_step(particles, grid, forcing, dt)
-        drag = np.empty((particles.n, 3))
+        drag = np.empty((n, 3))
         drag[index] = drag_active
         particles.x[index], particles.v[index], particles.omega[index] = body.x, body.v, body.omega
         x_free, v_free, drag_free = particles.x[free], particles.v[free], np.empty((free.size, 3))
@@ -615,50 +751,172 @@ class HertzDEM(CollisionModel):
                          dt, True, drag_free)
             kernels.wrap_periodic(x_free, *grid.as_arrays())
         particles.x[free], particles.v[free], drag[free] = x_free, v_free, drag_free
-        self._check_free(particles, grid, ~active, budget)
-        self.stats["pushes"] += index.size * n_sub + free.size
-        self.stats["active"] += index.size
+        still = asleep & ~body_mask                # sleeping, untouched: the drag at rest
+        drag[still] = (mass[still] * forcing.inv_tau[still])[:, None] * forcing.uf[still]
+        touching = self._check_free(particles, grid, ~active & ~asleep, budget)
+        moving = index.size - int(frozen.sum())
+        self.stats["pushes"] += moving * n_sub + free.size
+        self.stats["active"] += moving
         self.stats["substeps"] += n_sub
+        if self.sleep:
+            self._settle(particles, forcing, asleep, index, frozen, edge[index], load, touching)
+            self.stats["frozen"] += int(frozen.sum()) * n_sub
+            self.stats["asleep"] += int(asleep.sum())
         return drag
 
-    def _active_substeps(self, particles, mass, speed, pair_row, partner, gaps, budget, dt):
+    def _active_substeps(self, particles, mass, speed, pair_row, partner, overlap, gaps, budget, dt):
         """Number and length (s) of the active spheres' sub-steps in a fluid step ``dt``, from the
-        pairs within reach (``pair_row``, ``partner``), the spheres' gaps to the walls (m) and
-        their speed bounds (m/s; module docstring); a fixed ``dt`` of the scene stands."""
+        pairs within reach (``pair_row``, ``partner``, their ``overlap``, m), the spheres' gaps to
+        the walls (m) and their speed bounds (m/s; module docstring); a fixed ``dt`` of the scene
+        stands."""
         if self.fixed_dt is not None:
             return self.substeps(dt)
-        e_pp, e_pw = self.coef[0], self.coef[2]
-        radius = particles.radius
-        i, j = pair_row, partner
-        rstar, mstar = radius[i] * radius[j] / (radius[i] + radius[j]), mass[i] * mass[j] / (mass[i] + mass[j])
-        walled = np.flatnonzero(np.any(gaps <= budget, axis=1))
-        with np.errstate(divide="ignore"):       # a pair at rest: no contact time bound
-            impact = min(np.min(hertz_contact_time(mstar, rstar, e_pp, speed[i] + speed[j]), initial=np.inf),
-                         np.min(hertz_contact_time(mass[walled], radius[walled], e_pw, speed[walled]), initial=np.inf))
-        # the stiffest current contact: k_n = 4/3 E* sqrt(R* delta), period 2 pi sqrt(m* / k_n)
-        d = particles.x[j] - particles.x[i]
-        d -= self._box * np.round(d / self._box) * self._periodic
-        overlap = radius[i] + radius[j] - np.sqrt(np.einsum("ij,ij->i", d, d))
-        on = overlap > 0
-        p, w = np.nonzero(gaps < 0)
-        stiffness = 4.0 / 3.0 * np.r_[e_pp * np.sqrt(rstar[on] * overlap[on]),
-                                      e_pw * np.sqrt(radius[p] * -gaps[p, w])]
-        period = float(np.min(2 * np.pi * np.sqrt(np.r_[mstar[on], mass[p]] / stiffness), initial=np.inf))
+        impact, period = _time_bounds(pair_row, partner, overlap, particles.radius, mass, speed, gaps, budget,
+                                      self.coef[0], self.coef[2])
         h = min(self._rayleigh_step, impact / self.steps_per_contact, period / self.steps_per_contact)
         n = max(1, math.ceil(dt / h * (1.0 - 1e-12)))
         return n, dt / n
 
     def _check_free(self, particles, grid, free, budget):
-        """Raise :class:`MultirateError` if a free sphere touches a sphere or a wall."""
+        """Raise :class:`MultirateError` if a free sphere touches a sphere or a wall; returns
+        whether each sphere touches something (a sphere or a wall)."""
         row_start, partner = self._pairs(particles.x, particles.radius, 0.0, grid)
         rows = np.repeat(np.arange(particles.n), np.diff(row_start))
-        hit = (free[rows] | free[partner]).sum()
+        touching = np.zeros(particles.n, bool)
+        touching[rows] = touching[partner] = True
+        hit = int((free[rows] | free[partner]).sum())
         if len(self.walls):
-            hit += int(np.sum(free[:, None] & (self.walls.distances(particles.x) < particles.radius[:, None])))
+            walled = self.walls.distances(particles.x) < particles.radius[:, None]
+            touching |= np.any(walled, axis=1)
+            hit += int(np.sum(free[:, None] & walled))
         if hit:
             raise MultirateError(f"dem_hertz: {hit} contacts of free spheres at the end of a multi-rate step: the "
                                  f"skin bound (budget {budget:.3e} m) does not hold; run with "
                                  f"collisions.parameters.multirate = false")
+        return touching
+
+    # --- sleep (module docstring) --------------------------------------------------------------
+    def _per_id(self, particles):
+        """Grow the per-id sleep arrays to the particles' largest id."""
+        size = int(particles.ids.max(initial=-1)) + 1
+        have = self._sleep["asleep"].shape[0]
+        if size > have:
+            for name, a in self._sleep.items():
+                grown = np.zeros((size,) + a.shape[1:], a.dtype)
+                grown[:have] = a
+                self._sleep[name] = grown
+
+    def asleep(self, particles) -> np.ndarray:
+        """(n,) bool: which of ``particles`` sleep (always false without ``sleep``)."""
+        self._per_id(particles)
+        return self._sleep["asleep"][particles.ids]
+
+    def _set_asleep(self, particles, asleep):
+        self._sleep["asleep"][particles.ids] = asleep
+        self._sleep["quiet"][particles.ids[~asleep]] = 0
+
+    def _wake(self, particles, forcing, asleep, active, pair_row, partner, overlap, reach):
+        """Wake the sleeping spheres that an awake one faster than ``sleep_speed`` and not yet
+        touching them may reach in this step (their gap within its ``reach`` MARGIN dt V_i, m),
+        or whose fluid forcing has changed
+        by more than ``wake_acceleration`` since they fell asleep. Returns (asleep, frozen, edge):
+        the sleeping spheres held fixed among the active ones this step are the edge (within reach
+        of an awake active sphere) and those touching the edge, so that the edge's contacts are
+        all computed and its load (:meth:`_settle`) is complete."""
+        moving = ~asleep & (np.einsum("ij,ij->i", particles.v, particles.v) > self.sleep_speed ** 2)
+        # entering: not in contact yet (a touching one acts through the edge's load), and within
+        # the mover's own budget MARGIN dt V (the sleeping one stays put)
+        gap = -overlap
+        reach = np.where(moving, reach, -1.0)
+        hit = np.zeros(particles.n, bool)
+        hit[pair_row[(gap > 0) & (gap <= reach[partner])]] = True
+        hit[partner[(gap > 0) & (gap <= reach[pair_row])]] = True
+        rest = self._sleep["rest"][particles.ids]
+        forcing_now = forcing.accel + forcing.inv_tau[:, None] * forcing.uf
+        drift = np.einsum("ij,ij->i", forcing_now - rest, forcing_now - rest) > self.wake_acceleration ** 2
+        woken = asleep & (hit | drift)
+        if woken.any():
+            asleep = asleep & ~woken
+            self._set_asleep(particles, asleep)
+            self.stats["wakes"] += int(woken.sum())
+        awake = active & ~asleep
+        edge = np.zeros(particles.n, bool)
+        edge[pair_row[awake[partner]]] = edge[partner[awake[pair_row]]] = True
+        edge &= asleep
+        touch = overlap > 0.0
+        frozen = np.zeros(particles.n, bool)
+        frozen[pair_row[touch & edge[partner]]] = frozen[partner[touch & edge[pair_row]]] = True
+        frozen = (frozen & asleep) | edge
+        return asleep, frozen, edge
+
+    def _settle(self, particles, forcing, asleep, index, frozen, edge, load, touching):
+        """After a step: an awake sphere that touches something and whose speed and last
+        sub-step's acceleration are below ``sleep_speed`` and ``sleep_acceleration`` counts a
+        quiet step, and after ``sleep_steps`` in a row falls asleep (at rest: v = omega = 0, its
+        fluid forcing remembered); a held edge sphere whose load exceeds ``wake_acceleration``
+        wakes. Then the springs of the contacts between sleeping spheres are remembered."""
+        ids, sl = particles.ids, self._sleep
+        acc2 = np.full(particles.n, np.inf)
+        acc2[index] = np.einsum("ij,ij->i", load, load)
+        speed2 = np.einsum("ij,ij->i", particles.v, particles.v)
+        quiet = (~asleep & touching & (speed2 < self.sleep_speed ** 2) & (acc2 < self.sleep_acceleration ** 2))
+        count = np.where(quiet, sl["quiet"][ids] + 1, 0)
+        sl["quiet"][ids] = count
+        falls = quiet & (count >= self.sleep_steps)
+        if falls.any():
+            particles.v[falls] = particles.omega[falls] = 0.0
+            sl["rest"][ids[falls]] = forcing.accel[falls] + forcing.inv_tau[falls, None] * forcing.uf[falls]
+            sl["asleep"][ids[falls]] = True
+            self.stats["sleeps"] += int(falls.sum())
+        loaded = index[edge & (acc2[index] > self.wake_acceleration ** 2)]
+        if loaded.size:
+            sl["asleep"][ids[loaded]] = False
+            sl["quiet"][ids[loaded]] = 0
+            self.stats["wakes"] += loaded.size
+        throughout = np.zeros(sl["asleep"].shape[0], bool)
+        throughout[ids[asleep]] = sl["asleep"][ids[asleep]]
+        self._remember_springs(throughout)
+
+    def _remember_springs(self, throughout):
+        """Keep the springs of the list's contacts whose spheres both sleep now (by id pair, in
+        ``_frozen_keys`` / ``_frozen_springs``, oriented from the lower id), and the wall springs
+        of the sleeping spheres in the list; forget those of spheres that were awake at some time
+        of the step (``throughout``, per id: asleep over the whole step). A sleeping sphere leaves
+        the list when no awake sphere is near it: its contacts hold nonetheless."""
+        sl = self._sleep
+        asleep_id = sl["asleep"]
+        keys, springs = self._frozen_keys, self._frozen_springs
+        keep = throughout[keys >> 32] & throughout[keys & 0xFFFFFFFF]
+        keys, springs = keys[keep], springs[keep]
+        ids = self._ids_built
+        row_ids, partner_ids = ids[self._pair_row], ids[self._list[1]]
+        both = np.flatnonzero(asleep_id[row_ids] & asleep_id[partner_ids])
+        pair_keys, sign = _pair_keys(row_ids[both], partner_ids[both])
+        # a pair already remembered is held on both sides: its spring has not changed
+        at = np.searchsorted(keys, pair_keys)
+        new = (at == keys.size) | (keys[np.minimum(at, keys.size - 1)] != pair_keys) if keys.size else at >= 0
+        if new.any():
+            order = np.argsort(pair_keys[new])
+            added = pair_keys[new][order]
+            values = (self._list[4][:, both[new]] * sign[new]).T[order]
+            at = np.searchsorted(keys, added)
+            keys, springs = np.insert(keys, at, added), np.insert(springs, at, values, axis=0)
+        self._frozen_keys, self._frozen_springs = keys, springs
+        sleeping_rows = asleep_id[ids]
+        sl["wall"][ids[sleeping_rows]] = self._wall_spring[sleeping_rows]
+
+    def _recall_springs(self, body, asleep):
+        """Into the list just built for ``body``: the remembered springs of its contacts between
+        spheres that were asleep, and the wall springs of its spheres that were asleep at the
+        start of the step (``asleep`` (body.n,) bool)."""
+        keys = self._frozen_keys
+        if keys.size:
+            spring = self._list[4]
+            pair_keys, sign = _pair_keys(body.ids[self._pair_row], body.ids[self._list[1]])
+            at = np.minimum(np.searchsorted(keys, pair_keys), keys.size - 1)
+            found = np.flatnonzero(keys[at] == pair_keys)
+            spring[:, found] = (self._frozen_springs[at[found]] * sign[found, None]).T
+        self._wall_spring[asleep] = self._sleep["wall"][body.ids[asleep]]
 
     # --- checkpoints --------------------------------------------------------------------------
     _LIST = ("row_start", "partner", "tr_start", "tr_pair", "spring")
@@ -671,7 +929,11 @@ class HertzDEM(CollisionModel):
         arrays["spring"] = self._list[4].T
         arrays.update(wall_spring=self._wall_spring, x_built=self._x_built, ids_built=self._ids_built,
                       epoch=np.array(self._epoch), rebuilds=np.array(self.rebuilds),
-                      multirate_stats=np.array([self.stats[k] for k in sorted(self.stats)]))
+                      multirate_stats=np.array([self.stats[k] for k in sorted(self.stats)]),
+                      multirate_stat_names=np.array(sorted(self.stats)))
+        if self.sleep:
+            arrays.update({f"sleep_{name}": a for name, a in self._sleep.items()})
+            arrays.update(sleep_pair_keys=self._frozen_keys, sleep_pair_springs=self._frozen_springs)
         return arrays
 
     def restore(self, arrays: dict) -> None:
@@ -681,7 +943,14 @@ class HertzDEM(CollisionModel):
         self._x_built, self._ids_built = np.array(arrays["x_built"]), np.array(arrays["ids_built"])
         self._epoch, self.rebuilds = int(arrays["epoch"]), int(arrays["rebuilds"])
         if "multirate_stats" in arrays:
-            self.stats = dict(zip(sorted(self.stats), (int(c) for c in arrays["multirate_stats"])))
+            # checkpoints before sleep hold the first five counts, without their names
+            names = (arrays["multirate_stat_names"] if "multirate_stat_names" in arrays else
+                     ("active", "fallbacks", "pushes", "steps", "substeps"))
+            self.stats.update(zip((str(k) for k in names), (int(c) for c in arrays["multirate_stats"])))
+        if self.sleep and "sleep_asleep" in arrays:
+            self._sleep = {name: np.array(arrays[f"sleep_{name}"]) for name in self._sleep}
+            self._frozen_keys = np.array(arrays["sleep_pair_keys"])
+            self._frozen_springs = np.array(arrays["sleep_pair_springs"])
 
     # --- neighbour list upkeep ---------------------------------------------------------------
     def _set_list(self, row_start, partner, tr_start, tr_pair, spring):
@@ -754,6 +1023,17 @@ class HertzDEM(CollisionModel):
         self._ids_built = particles.ids.copy()
         self._epoch = particles.epoch
         self.rebuilds += 1
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _pair_keys(ids_a, ids_b):
+    """(key, sign) of id pairs: lower id << 32 | higher id, and +1 where ``ids_a`` is the lower
+    (a spring stored from the lower id's side changes sign seen from the other)."""
+    lower = np.minimum(ids_a, ids_b)
+    return (lower << 32) | np.maximum(ids_a, ids_b), np.where(ids_a < ids_b, 1.0, -1.0)
 
 
 def hertz_contact_time(mstar, rstar, estar, speed):
