@@ -85,7 +85,8 @@ def bed_spread(x, d, outer_radius, depth, parts=4):
 
 def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
     """One reduced annulus run, ``mode`` single (DEM, single-rate), multi (DEM, multi-rate), sleep
-    (multi-rate with sleep) or mppic (MPPIC in place of DEM, one sphere a parcel: the scene's parcel_weight 1); its row."""
+    (multi-rate with sleep) or mppic (MPPIC in place of DEM, one sphere a parcel: the scene's
+    parcel_weight 1); its row."""
     scene = load_scene(scene_directory() / "annulus_small.toml")
     scene["particles"]["seed"] = seed
     if mode == "mppic":
