@@ -2,12 +2,13 @@
 (dpm/collisions/dem_hertz.py, ``multirate``, ``sleep``).
 
 ``speed``: seconds per fluid step by phase, single-rate, multi-rate and multi-rate with sleep
-advanced from the same state in one process: annulus_el0 from its start (dilute, few contacts), and the reduced annulus
-from a checkpoint with a bed (``--late``, written by ``validate --checkpoint``). Phases: fluid
-(the fluid step), particles (the coupled step outside the fluid and the collision model), DEM
-sub-steps (the sub-step loop, list rebuilds included), DEM multi-rate upkeep (the rest of the
-collision model's advance: classification, the free spheres' push, the guard), output (one
-checkpoint, spread over ``output.checkpoint_every``). Written as a section of scenes_speed.md.
+advanced from the same state in one process: annulus_el0 from its start (dilute, few contacts),
+the reduced annulus from a checkpoint with a bed (``--late``, written by ``validate
+--checkpoint``) and annulus_el0 from a constructed bed (``--bed``, :func:`constructed_bed`,
+one-way coupling). Phases: fluid (the fluid step), particles (the coupled step outside the fluid
+and the collision model), DEM sub-steps (the sub-step loop, list rebuilds included), DEM
+multi-rate upkeep (the rest of the collision model's advance: classification, the free spheres'
+push, the guard), output (one checkpoint, spread over ``output.checkpoint_every``). Written as a section of scenes_speed.md.
 
 ``validate``: the reduced annulus (dpm/scenes/annulus_small.toml: 2000 spheres, R_o = 10 mm) run
 to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate, multi-rate or multi-rate with sleep DEM,
@@ -153,9 +154,14 @@ def window(scene_name, mode, steps, checkpoint=None, label=""):
     scene = load_scene(scene_directory() / f"{scene_name}.toml")
     multirate = mode != "single"
     scene["collisions"]["parameters"].update(multirate=multirate, sleep=mode == "sleep")
+    if checkpoint == "bed":
+        # one-way: a fluid that meets an abruptly placed bed answers with a transient (|u_f| 1.7 m/s)
+        scene["physics"]["two_way"] = False
     run = build(scene)
     settling, model = run.solver, run.solver.problem.collisions
-    state = run.state if checkpoint is None else load_checkpoint(checkpoint, settling.problem)
+    state = run.state if checkpoint in (None, "bed") else load_checkpoint(checkpoint, settling.problem)
+    if checkpoint == "bed":
+        constructed_bed(state, scene, model)
     clock = Clock()
     clock.wrap(settling.fluid_solver, "step", "fluid")
     clock.wrap(model, "advance", "collisions")
@@ -188,6 +194,41 @@ def window(scene_name, mode, steps, checkpoint=None, label=""):
     return row
 
 
+def constructed_bed(state, scene, model, awake_depth=2.0):
+    """Put the scene's spheres into a bed, for the bed phase's DEM cost without the ~1700 steps of
+    settling: an FCC packing of nearest-neighbour distance (1 - 1e-4) d (touching, solid fraction
+    0.74) filling the outer cylinder's bottom from below, inside the annulus and the box's x
+    walls, at rest; with ``model.sleep`` every sphere below the top ``awake_depth`` d of the bed
+    starts asleep (its remembered forcing that of a still fluid). Not a settled random bed: a
+    stand-in of its size and contact count. Returns the bed's top above the outer wall's bottom (m)."""
+    p, an = state.particles, scene["annulus"]
+    d = scene["particles"]["diameter"]
+    r, outer, inner = d / 2, an["outer_radius"], an["inner_radius"]
+    lo, hi = scene["domain"]["lower"][0] + r, scene["domain"]["upper"][0] - r
+    a = np.sqrt(2.0) * d * (1 - 1e-4)
+    basis = np.array([[0, 0, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [0.5, 0.5, 0]])
+    ix = np.arange(int((hi - lo) / a) + 1)
+    iy = np.arange(-int(outer / a) - 1, int(outer / a) + 2)
+    iz = np.arange(-int(outer / a) - 1, -int((outer - 8e-3) / a))    # the lowest 8 mm hold enough
+    cells = np.stack(np.meshgrid(ix, iy, iz, indexing="ij"), -1).reshape(-1, 1, 3)
+    x = ((cells + basis) * a).reshape(-1, 3)
+    x[:, 0] += lo
+    radial = np.hypot(x[:, 1], x[:, 2])
+    x = x[(x[:, 0] <= hi) & (radial <= outer - r) & (radial >= inner + r)]
+    x = x[np.argsort(x[:, 2], kind="stable")[:p.n]]
+    p.x[:] = x
+    p.v[:] = p.omega[:] = 0.0
+    p.permute(np.arange(p.n))                      # a new arrangement: the lists are stale
+    if model.sleep:
+        deep = x[:, 2] < x[:, 2].max() - awake_depth * d
+        model.asleep(p)
+        model._sleep["asleep"][p.ids[deep]] = True
+        # the forcing in a still fluid (one-way coupling, u_f = 0): gravity with buoyancy
+        g = np.asarray(scene["physics"]["gravity"], float)
+        model._sleep["rest"][p.ids] = g * (1.0 - scene["fluid"]["density"] / scene["particles"]["density"])
+    return float(x[:, 2].max() + outer)
+
+
 def extrapolation(rows, full_steps=3440):
     """Lines estimating the full annulus_el0 run (``full_steps`` steps to t/tc = 1.2) in each mode.
 
@@ -198,7 +239,7 @@ def extrapolation(rows, full_steps=3440):
     runs of annulus_multirate.csv in that mode, which cover the same t/tc (their mean over the
     run). With sleep a frozen sphere's sub-step (held fixed among the active ones: its pair and
     contact sums, no push) is costed as a push."""
-    by = {(r["scene"], r["mode"]): r for r in rows}
+    by = {(r["scene"], r["mode"]): r for r in rows if r["window"] == "start"}
     single = by.get(("annulus_el0", "single-rate"))
     runs = HERE / "annulus_multirate.csv"
     if single is None or not runs.exists():
@@ -318,6 +359,8 @@ def main(argv=None):
     spd.add_argument("--steps-single", type=int, default=2)
     spd.add_argument("--steps-multi", type=int, default=10)
     spd.add_argument("--late", type=Path, help="checkpoint of a reduced annulus run with a bed")
+    spd.add_argument("--bed", type=int, default=0, help="steps of annulus_el0 from a constructed bed "
+                     "(constructed_bed), multi-rate with and without sleep; 0: none")
     spd.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
     page = sub.add_parser("page", help="rewrite the section from annulus_speed.json and annulus_multirate.csv")
     page.add_argument("--note", action="append", default=[], help="a line for the page, after the table")
@@ -332,10 +375,14 @@ def main(argv=None):
         from bench_scenes import machine
         load_before = os.getloadavg()[0]
         rows = []
-        windows = [("annulus_el0", "start", None)] + ([("annulus_small", "late", args.late)] if args.late else [])
-        for name, label, checkpoint in windows:
-            for mode, steps in (("single", args.steps_single), ("multi", args.steps_multi),
-                                ("sleep", args.steps_multi)):
+        every = ("single", "multi", "sleep")
+        windows = ([("annulus_el0", "start", None, every)]
+                   + ([("annulus_small", "late", args.late, every)] if args.late else [])
+                   + ([("annulus_el0", "bed (constructed, one-way)", "bed", every[1:])] if args.bed else []))
+        for name, label, checkpoint, modes in windows:
+            for mode in modes:
+                steps = (args.steps_single if mode == "single" else args.bed if checkpoint == "bed"
+                         else args.steps_multi)
                 rows.append(window(name, mode, steps, checkpoint, label))
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
         extra = extrapolation(rows) + args.note
