@@ -251,9 +251,12 @@ class LSCPreconditioner:
         """A_c^-1 r: prescribed values as they are, the free nodes from the Cholesky factor."""
         fixed, free = self.system.fixed[c], self.free[c]
         x = np.where(fixed, r, 0.0)
-        known = self.system.momentum(c, x)      # A_c x: the prescribed values' pull on the free rows
-        x[free] = self.velocity[c].solve(r[free] - known[free])
+        rhs = r[free]
+        if np.any(x):       # A_c x: the prescribed values' pull on the free rows (a whole matvec: skip it at 0)
+            rhs = rhs - self.system.momentum(c, x)[free]
+        x[free] = self.velocity[c].solve(rhs)
         return x
+
     def schur_solve(self, r: np.ndarray) -> np.ndarray:
         """The least-squares commutator S^-1 r on the free cells; pinned cells keep r."""
         s, free = self.system, self.free_cells
