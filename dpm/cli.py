@@ -148,6 +148,8 @@ class Recorder:
                   "mean_particle_velocity": v.mean(axis=0).tolist() if len(v) else [0.0, 0.0, 0.0],
                   "exchanged_momentum": state.exchanged_momentum.tolist(),
                   "drag_impulse": state.drag_impulse.tolist(),
+                  "unbalanced_impulse": state.unbalanced_impulse.tolist(),
+                  "fluid_fallbacks": self.runner.solver.fluid_solver.fallbacks,
                   "eps_floored": state.counters["eps_floored"]}
         if self.runner.scene.has("annulus"):
             bed = self.annulus_bed(state)

@@ -23,6 +23,22 @@ and the fluid receives ``-J / dt`` spread with the same weights (Eq. 19, S_p = s
 :func:`implicit_coupling` writes these terms as matrices of the fluid solve, so fluid and particles
 are advanced together: stable for any dt / tau, never overshooting the fluid velocity, and the
 momentum the fluid gains equals what the particles lose to drag, to round-off.
+
+Held parcels. A collision model may hold a parcel's velocity component (MPPIC: the packing
+limiter stops a parcel moving into a packed cell). Its drag is then beta (U_f - 0), a Darcy
+resistance r = dt / tau times stiffer (1.3e4 on the channel) than the K ~ m / dt of a free
+parcel; passed to the fluid as the felt-minus-given correction of the next step (step 5 of
+:mod:`dpm.simulation`) it acted with a gain of ~beta / A on the fluid velocity, and the seed's
+channel blew up as its bed formed (NOTES.md). So the components the model expects to hold
+(:meth:`dpm.collisions.CollisionModel.predict_held`, under the last step's fluid) or held in its
+last step are coupled at rest, ``J / dt = beta U_f`` (phi_1 = 1, v = 0; exact for the default
+packing restitution 0), implicit in U_f: the bed is a porous medium. What they then feel is not
+deferred but counted (a component released within the step is over-resisted once).
+
+Volume flux. A parcel moves by ``dx = dt ((1 - phi_1)(U_f + a tau) + phi_1 v)`` over the step,
+linear in U_f: :attr:`dpm.fluid.ParticleCoupling.displacement` and the matrix C make the
+continuity equation that of the mixture, so the fluid makes room for the particles in the step
+they move (:class:`dpm.fluid.ParticleCoupling`).
 """
 from __future__ import annotations
 
@@ -225,7 +241,7 @@ def response_factor(dt: float, inv_tau: np.ndarray) -> np.ndarray:
     return out
 
 
-def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt) -> ParticleCoupling:
+def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt, held=None) -> ParticleCoupling:
     """The drag impulse of the step as terms of the fluid momentum equation (module docstring).
 
     Parameters
@@ -240,22 +256,33 @@ def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt) -> 
     accel : (n, 3) m/s^2
         Accelerations other than drag and the pressure gradient (gravity with buoyancy, collisions).
     dt : float, s
+    held : (n, 3) bool, optional
+        Components coupled as held at rest (module docstring, "Held parcels"): phi_1 = 1, v = 0.
 
     Returns
     -------
     ParticleCoupling
         Per face lattice: ``K = sum K_i w w^T`` (N s/m), ``C = sum V_i (1 - phi_1) w w^T`` (m^3, it
-        multiplies the face pressure gradient) and ``b = sum w (K_i v_i + m_i (1 - phi_1) a_i)`` (N).
+        multiplies the face pressure gradient), ``b = sum w (K_i v_i + m_i (1 - phi_1) a_i)`` (N)
+        and the displacement ``q = sum w V_i ((1 - phi_1) a_i tau_i + phi_1 v_i)`` (m^4/s; module
+        docstring, "Volume flux").
     """
     phi1 = response_factor(dt, inv_tau)
-    k = mass * inv_tau * phi1
-    lag = 1.0 - phi1
-    drag, pressure, force = [], [], []
+    # tau = 1 / inv_tau; without drag (tau -> inf) (1 - phi_1) tau -> dt / 2, the ballistic a dt^2 / 2
+    tau = np.where(inv_tau > 0, 1.0 / np.maximum(inv_tau, 1e-300), 0.0)
+    drag, pressure, force, displacement = [], [], [], []
     for c, st in enumerate(pg.faces):
+        phi = phi1 if held is None else np.where(held[:, c], 1.0, phi1)
+        k = mass * inv_tau * phi
+        lag = 1.0 - phi
         drag.append(st.outer(k))
         pressure.append(st.outer(volume * lag))
-        force.append(st.deposit(k * v[:, c] + mass * lag * accel[:, c]))
-    return ParticleCoupling(drag, pressure, force)
+        free = k * v[:, c] + mass * lag * accel[:, c]
+        force.append(st.deposit(free if held is None else np.where(held[:, c], 0.0, free)))
+        # the part of dx / dt = (1 - phi_1)(U_f + a tau) + phi_1 v not proportional to U_f
+        moved = volume * (np.where(inv_tau > 0, lag * tau, 0.5 * dt) * accel[:, c] + phi * v[:, c])
+        displacement.append(st.deposit(moved if held is None else np.where(held[:, c], 0.0, moved)))
+    return ParticleCoupling(drag, pressure, force, displacement)
 
 
 def particle_force_on_fluid(coupling: ParticleCoupling, velocity, gradient, fixed) -> list:

@@ -221,6 +221,10 @@ class FluidState:
     polymer_stress : ndarray (n_cells, 6) or None, Pa
         tau_p at the cell centres, components xx, yy, zz, xy, xz, yz.
     time : float, s
+    predicted_porosity : ndarray or None
+        eps at the cell centres that the particles' volume flux of the step just solved leads to
+        (:class:`ParticleCoupling`, ``displacement``); the next step's continuity equation takes
+        the difference from the eps the particles then have. None: no prediction (``porosity``).
     """
 
     velocity: list
@@ -229,6 +233,7 @@ class FluidState:
     porosity: np.ndarray
     polymer_stress: np.ndarray | None = None
     time: float = 0.0
+    predicted_porosity: np.ndarray | None = None
 
     @classmethod
     def at_rest(cls, problem: FluidProblem) -> "FluidState":
@@ -269,11 +274,19 @@ class ParticleCoupling:
     On each face lattice c the fluid feels ``-(K_c U_c + C_c g_c) + b_c`` (N per node), with g_c the
     face pressure gradient (Pa/m, the mean gradient included): the drag impulse of
     :mod:`dpm.coupling`, exactly what the particles gain over the step divided by dt.
+
+    The particles' volume flux over the step is ``(C_c U_c + q_c) / V_c`` (m/s, superficial, V_c
+    the node volume; q_c = ``displacement``, m^4/s): the continuity equation is that of the
+    mixture, ``div(eps U_f + that flux) = 0``, so the fluid makes room for the particles in the
+    step they move, not one step later (Eq. 16 with d(eps)/dt implicit). With it lagged, a bed
+    above eps ~ 0.5 swung from step to step (the fluid's displacement flow, phi / eps times the
+    particles' own, carried the stiff particles back), and grew.
     """
 
     drag: list       # 3 sparse (n_c, n_c), N s/m
     pressure: list   # 3 sparse (n_c, n_c), m^3
     force: list      # 3 ndarrays (n_c,), N
+    displacement: list = None   # 3 ndarrays (n_c,), m^4/s; None: d(eps)/dt from the last step
 
 
 @dataclass
@@ -299,6 +312,9 @@ class SaddlePointSystem:
         Diagonal of M_c, N s/m (0 for a steady solve).
     drag, particle_weight : list of 3 sparse or None
         R_c (N s/m) and C_c (m^3); None without particles.
+    solid_flux : list of 3 sparse or None
+        C_c again where the particles' volume flux is implicit in the continuity equation
+        (D_c = K_p Div_c (diag(eps_c) + C_c / V_c), :class:`ParticleCoupling`); None otherwise.
     eps : list of 3 ndarrays
         eps_f on the face lattices.
     operators : _StaticOperators
@@ -314,6 +330,7 @@ class SaddlePointSystem:
     eps: list
     operators: object
     rhs: np.ndarray
+    solid_flux: list = (None, None, None)
 
     @property
     def fixed(self) -> list:
@@ -349,7 +366,23 @@ class SaddlePointSystem:
 
     def flux(self, c: int, u: np.ndarray) -> np.ndarray:
         """D_c u."""
-        return np.where(self.pinned, 0.0, self.operators.divergence[c] @ (self.eps[c] * u))
+        return np.where(self.pinned, 0.0, self.operators.divergence[c] @ self.face_flux(c, u))
+
+    def lumped_flux_weight(self, c: int) -> np.ndarray:
+        """eps_c plus the particles' flux weight C_c / V_c lumped by rows onto the diagonal (the
+        preconditioner's D_c, :mod:`dpm.fluid_krylov`)."""
+        if self.solid_flux[c] is None:
+            return self.eps[c]
+        lumped = np.asarray(self.solid_flux[c].sum(axis=1)).ravel() / self.operators.node_volume[c]
+        return self.eps[c] + np.where(self.fixed[c], 0.0, lumped)
+
+    def face_flux(self, c: int, u: np.ndarray) -> np.ndarray:
+        """The mixture's superficial velocity on lattice c (m/s) for fluid velocity u: eps_c u, plus
+        the particles' C_c u / V_c where their flux is implicit (:class:`ParticleCoupling`)."""
+        flux = self.eps[c] * u
+        if self.solid_flux[c] is not None:
+            flux = flux + np.where(self.fixed[c], 0.0, self.solid_flux[c] @ u / self.operators.node_volume[c])
+        return flux
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """The system matrix times ``x``, block by block."""
@@ -390,7 +423,10 @@ class SaddlePointSystem:
             if self.particle_weight[c] is not None:
                 W = W + self.particle_weight[c]
             B.append(_zero_rows(W @ G, self.fixed[c]))
-            D.append(_zero_rows(div @ sp.diags(self.eps[c]), self.pinned))
+            E = sp.diags(self.eps[c])
+            if self.solid_flux[c] is not None:
+                E = E + _zero_rows(sp.diags(1.0 / self.operators.node_volume[c]) @ self.solid_flux[c], self.fixed[c])
+            D.append(_zero_rows(div @ E, self.pinned))
         return B, D
 
     def matrix(self) -> sp.csc_matrix:
@@ -438,6 +474,9 @@ class FluidSolver:
     preconditioner_reuse : int
         Steps a fieldsplit or lsc preconditioner serves before it is rebuilt from the current matrix
         (the matrix changes a little every step as the particles move); FGMRES starts from the last step.
+    fallback_limit : int
+        Largest system an lsc solve that does not converge is handed to the direct solver for that
+        step (counted in ``fallbacks``); beyond it the step fails.
     rebuild_iterations : int
         After a solve with a reused lsc preconditioner that took more FGMRES iterations than this,
         lsc rebuilds it every step until the next scheduled build. On the channel to t = 85 s a fresh
@@ -450,7 +489,7 @@ class FluidSolver:
 
     def __init__(self, problem: FluidProblem, method: str = "auto", rtol: float = 1e-10, max_iterations: int = 500,
                  direct_limit: int = 1500, band_limit: int = 200, preconditioner_reuse: int = 10,
-                 rebuild_iterations: int = 10):
+                 rebuild_iterations: int = 10, fallback_limit: int = 1_000_000):
         if method not in self.METHODS:
             raise FluidInputError(f"solver.method must be one of {self.METHODS}, got {method!r}")
         if not 0 < rtol < 1:
@@ -465,6 +504,9 @@ class FluidSolver:
             raise FluidInputError(f"solver.preconditioner_reuse must be >= 1 step, got {preconditioner_reuse}")
         self.preconditioner_reuse = int(preconditioner_reuse)
         self.rebuild_iterations = rebuild_iterations
+        self.fallback_limit = int(fallback_limit)
+        #: steps whose lsc solve did not converge and were solved directly
+        self.fallbacks = 0
         self._rebuild_every_step = False
         self._preconditioner = None          # a PETSc KSP (fieldsplit) or an LSCPreconditioner
         self._preconditioner_for = None      # (method, unknowns) it was built for
@@ -509,13 +551,21 @@ class FluidSolver:
         system = self._assemble(state, dt, eps_c, eps_f, coupling, forces)
         method = self.resolved_method(system.size)
         if method == "direct":
-            scale = system.row_scale()
-            solution, residual, iterations = self._solve_direct(sp.diags(scale) @ system.matrix(), scale * system.rhs)
+            solution, residual, iterations = self._solve_scaled_direct(system)
         else:
             guess = np.concatenate(state.velocity + [state.pressure])   # warm start from the last step
             step_index = int(round((state.time + dt) / dt)) if np.isfinite(dt) else 1
             solve = self._solve_fieldsplit if method == "fieldsplit" else self._solve_lsc
-            solution, residual, iterations = solve(system, guess, step_index)
+            try:
+                solution, residual, iterations = solve(system, guess, step_index)
+            except FluidSolveError:
+                if method != "lsc" or system.size > self.fallback_limit:
+                    raise
+                # a step whose lsc iteration stagnates is solved directly (channel bed at t = 90 s:
+                # 500 FGMRES iterations to 7e-3, splu 17-60 s to 3e-11), and counted
+                self.fallbacks += 1
+                method, self._rebuild_every_step = "direct", True   # fresh factors until the next scheduled build
+                solution, residual, iterations = self._solve_scaled_direct(system)
         sizes = np.cumsum([0] + [l.size for l in p.face_lattices])
         velocity = [solution[sizes[c]:sizes[c + 1]] for c in range(3)]
         pressure = solution[sizes[3]:sizes[3] + p.cell_lattice.size]
@@ -524,7 +574,14 @@ class FluidSolver:
             moved = FluidState(velocity, pressure, eps_f, eps_c, None, state.time + dt)
             tau = advance_polymer_stress(p, moved, state.polymer_stress, dt)
         new = FluidState(velocity, pressure, eps_f, eps_c, tau, state.time + dt)
-        div = self.divergence(new) + (eps_c - state.porosity) / dt
+        if any(flux is not None for flux in system.solid_flux):
+            solid = sum(self._operators.divergence[c] @ (system.face_flux(c, velocity[c]) - eps_f[c] * velocity[c]
+                                                         + self._solid_explicit(coupling, c)) for c in range(3))
+            new.predicted_porosity = eps_c + dt * solid / p.grid.cell_volume   # d(eps)/dt = div(solid flux)
+            last = state.porosity if state.predicted_porosity is None else state.predicted_porosity
+            div = self.divergence(new) + (eps_c - last) / dt + solid / p.grid.cell_volume
+        else:
+            div = self.divergence(new) + (eps_c - state.porosity) / dt
         # with the pressure pinned, that cell carries the volume imbalance of the whole box
         ops = self._operators
         imbalance = 0.0 if ops.reference_cell is None else float(div[ops.reference_cell] * p.grid.cell_volume)
@@ -592,13 +649,29 @@ class FluidSolver:
             if coupling is not None:
                 b = b + coupling.force[c] - coupling.pressure[c] @ ops.gradient_const[c]
             rhs_u.append(np.where(ops.fixed[c], ops.fixed_value[c], b))
-        rhs_p = -(eps_c - state.porosity) * p.grid.cell_volume / dt
+        implicit = coupling is not None and coupling.displacement is not None
+        if implicit:   # d(eps)/dt by the particles' flux of this step, plus what the last prediction missed
+            last = state.porosity if state.predicted_porosity is None else state.predicted_porosity
+            rhs_p = -(eps_c - last) * p.grid.cell_volume / dt - sum(
+                ops.divergence[c] @ self._solid_explicit(coupling, c) for c in range(3))
+        else:
+            rhs_p = -(eps_c - state.porosity) * p.grid.cell_volume / dt
         # pinned cells (solid cells, and one reference cell of a box without a pressure outlet, whose
         # continuity equation follows from the others) get p = 0 instead of their continuity equation
         rhs_p[ops.pinned] = 0.0
         none = [None] * 3
         return SaddlePointSystem(viscous, mass, coupling.drag if coupling else none,
-                                 coupling.pressure if coupling else none, eps_f, ops, np.concatenate(rhs_u + [rhs_p]))
+                                 coupling.pressure if coupling else none, eps_f, ops, np.concatenate(rhs_u + [rhs_p]),
+                                 coupling.pressure if implicit else none)
+
+    def _solid_explicit(self, coupling, c):
+        """q_c / V_c, zero on prescribed nodes (no particle flux through a wall or an inflow face)."""
+        ops = self._operators
+        return np.where(ops.fixed[c], 0.0, coupling.displacement[c] / ops.node_volume[c])
+
+    def _solve_scaled_direct(self, system):
+        scale = system.row_scale()
+        return self._solve_direct(sp.diags(scale) @ system.matrix(), scale * system.rhs)
 
     def _solve_direct(self, matrix, rhs):
         scale = np.linalg.norm(rhs) or 1.0
@@ -631,15 +704,25 @@ class FluidSolver:
             self._preconditioner = LSCPreconditioner(system, self._band_orders)
             self._preconditioner_for = ("lsc", system.size)
         scale = system.row_scale()
-        preconditioner = self._preconditioner
-        solution, residual, iterations = fgmres(lambda x: scale * system.matvec(x), scale * system.rhs, guess,
-                                                lambda r: preconditioner(r / scale), self.rtol, self.max_iterations)
+        solution, residual, iterations = self._lsc_fgmres(system, guess, scale)
         if not fresh and iterations > self.rebuild_iterations:
             self._rebuild_every_step = True
+        if not fresh and residual > self.rtol:
+            # stalled with old factors (the channel's bed at t = 90 and 100 s, on the step after a
+            # scheduled build): the same step again with factors of its own system
+            self._preconditioner = None
+            self._preconditioner = LSCPreconditioner(system, self._band_orders)
+            solution, residual, more = self._lsc_fgmres(system, guess, scale)
+            iterations += more
         if residual > self.rtol:
             raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
                                   f"solver.rtol {self.rtol:.1e}")
         return solution, residual, iterations
+
+    def _lsc_fgmres(self, system, guess, scale):
+        preconditioner = self._preconditioner
+        return fgmres(lambda x: scale * system.matvec(x), scale * system.rhs, guess,
+                      lambda r: preconditioner(r / scale), self.rtol, self.max_iterations)
 
     def _solve_fieldsplit(self, system, guess, step_index):
         from petsc4py import PETSc

@@ -12,7 +12,9 @@ replaced by the least-squares commutator of Elman et al. (SIAM J. Sci. Comput. 2
     S^-1 ~ L^-1 (-D Q^-1 A Q^-1 B) L^-1,   L = -D Q^-1 B,   Q = diag(A)
 
 L is a variable-coefficient pressure Laplacian. The particles' pressure weight C (in W = eps V + C)
-spreads it by one cell and makes it slightly unsymmetric; its symmetric part is factored. Measured on
+spreads it by one cell and makes it slightly unsymmetric; its symmetric part is factored. Where the
+particles' volume flux is implicit (D = Div (eps + C / V)), C / V is lumped by rows onto eps in D
+(in full it would spread L by another cell). Measured on
 the channel with a settled bed (300k parcels): 3-5 FGMRES iterations to 1e-8 from rest, against 9-16
 with the "selfp" Schur approximation D Q^-1 B alone and 8-19 with C lumped onto the diagonal.
 
@@ -240,7 +242,7 @@ class LSCPreconditioner:
         band = np.zeros((orders.bandwidths[3] + 1, int(np.count_nonzero(position >= 0))))
         for c, fixed in enumerate(system.fixed):
             eps = system.eps[c]
-            s = np.where(fixed, 0.0, eps * self.inverse_diagonal[c])
+            s = np.where(fixed, 0.0, system.lumped_flux_weight(c) * self.inverse_diagonal[c])
             weight = _NO_WEIGHT if system.particle_weight[c] is None else _csr(system.particle_weight[c])
             _add_commutator_laplacian(*orders.divergence_t[c], s, *orders.gradient[c],
                                       eps * system.operators.node_volume[c], *weight, position, band)

@@ -30,9 +30,18 @@ from dpm import kernels
 
 #: the particle's centre has left a non-periodic side of the box (set by :meth:`Particles.locate`)
 FLAG_LEFT_DOMAIN = 1
+#: the collision model held the parcel's velocity along x, y or z in its last step (MPPIC: the packing
+#: force capped its motion there); bits FLAG_HELD << c for c = 0, 1, 2 (:func:`held_components`)
+FLAG_HELD = 2
 
 _VECTORS = ("x", "v", "omega")
+
 _SCALARS = ("d", "rho", "weight")
+
+
+def held_components(flags: np.ndarray) -> np.ndarray:
+    """(n, 3) bool: whether each parcel's velocity component was held in the last step (FLAG_HELD)."""
+    return (flags[:, None] & (FLAG_HELD << np.arange(3))) != 0
 
 
 class ParticleError(ValueError):

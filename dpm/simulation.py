@@ -18,7 +18,8 @@ One step from t to t + dt (positions x at t):
    drag, collisions and walls by the collision model);
 5. the difference between the drag the particles actually felt (collisions and sub-steps change it)
    and the drag the fluid was given is passed to the fluid in the next step, so the exchange
-   balances to round-off over the run;
+   balances to round-off over the run; components the collision model holds are coupled at rest
+   instead and their difference is counted, not passed (:mod:`dpm.coupling`, "Held parcels");
 6. outlet removal and inlet injection, both counted (no injection once the flow has stopped,
    :mod:`dpm.stopping`);
 7. every ``sort_every`` steps the parcels are re-sorted by cell (DESIGN.md section 5: neighbours in
@@ -38,7 +39,7 @@ from dpm.collisions import CollisionModel, ParticleForcing
 from dpm.coupling import ParticleGrid, drag_coefficient, implicit_coupling, particle_force_on_fluid
 from dpm.drag import DragModel, weissenberg
 from dpm.fluid import FluidProblem, FluidSolver, FluidState
-from dpm.particles import FLAG_LEFT_DOMAIN, Particles
+from dpm.particles import FLAG_LEFT_DOMAIN, Particles, held_components
 from dpm.stopping import StopCriteria, new_stop_record
 
 
@@ -94,6 +95,8 @@ class SettlingState:
     exchanged_momentum: np.ndarray = field(default_factory=lambda: np.zeros(3))  # drag to the fluid, kg m/s
     drag_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))        # drag on the particles, kg m/s
     stop: dict = field(default_factory=new_stop_record)
+    # drag the held components felt beyond what the fluid was given (dpm.coupling), kg m/s
+    unbalanced_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def time(self) -> float:
@@ -156,12 +159,13 @@ class SettlingSolver:
         buoyant = np.outer(1.0 - fp.fluid.density / parts.rho, p.gravity)
         solver = self.fluid_solver
         if p.two_way:
-            coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant, dt)
+            held = self._held(state, pg, uf_old, inv_tau, buoyant, dt) if p.collisions.holds_parcels else None
+            coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant, dt, held)
             fluid, report = solver.step(state.fluid, dt, eps_c, eps_f, coupling, state.deferred_force)
         else:
             coupling = None
             fluid, report = solver.step(state.fluid, dt)
-        gradient = [solver.pressure_gradient(fluid, c) for c in range(3)]
+        gradient = self._gradient(fluid)
         forcing = ParticleForcing(pg.at_particles(fluid.velocity), inv_tau,
                                   buoyant - pg.at_particles(gradient) / parts.rho[:, None])
         drag = p.collisions.advance(parts, fp.grid, forcing, dt)
@@ -169,6 +173,10 @@ class SettlingSolver:
         if p.two_way:
             fixed = solver.fixed_nodes
             given = particle_force_on_fluid(coupling, fluid.velocity, gradient, fixed)
+            if held is not None:     # held components: the drag they were given, theirs is not deferred
+                exchanged = np.where(held, (mass * inv_tau)[:, None] * forcing.uf, drag)
+                state.unbalanced_impulse = state.unbalanced_impulse + (drag - exchanged).sum(axis=0) * dt
+                drag = exchanged
             felt = [np.where(fixed[c], 0.0, st.deposit(-drag[:, c])) for c, st in enumerate(pg.faces)]
             state.deferred_force = [f - g for f, g in zip(felt, given)]
             state.exchanged_momentum = state.exchanged_momentum + np.array([g.sum() for g in given]) * dt
@@ -185,6 +193,20 @@ class SettlingSolver:
                 "iterations": report.iterations, "method": report.method, "volume_imbalance": report.volume_imbalance,
                 "max_divergence": report.max_divergence, "removed": removed, "injected": injected,
                 "particles": parts.n}
+
+    def _held(self, state, pg, uf_old, inv_tau, buoyant, dt):
+        """(n, 3) bool: the components coupled as held at rest (:mod:`dpm.coupling`), those the
+        collision model expects to hold under the last step's fluid or held in its last step; None
+        if none."""
+        parts = state.particles
+        forcing = ParticleForcing(uf_old, inv_tau,
+                                  buoyant - pg.at_particles(self._gradient(state.fluid)) / parts.rho[:, None])
+        predicted = self.problem.collisions.predict_held(parts, self.problem.fluid.grid, forcing, dt)
+        held = predicted | held_components(parts.flags)
+        return held if held.any() else None
+
+    def _gradient(self, fluid):
+        return [self.fluid_solver.pressure_gradient(fluid, c) for c in range(3)]
 
     def _shear_rate(self, state, pg):
         from dpm.fluid_polymer import shear_rate
@@ -271,12 +293,15 @@ def save_checkpoint(path, state: SettlingState, problem: SettlingProblem) -> Non
     arrays.update({"fluid_p": f.pressure, "fluid_eps": f.porosity, "fluid_time": np.array(f.time),
                    "step": np.array(state.step), "exchanged": state.exchanged_momentum,
                    "drag_impulse": state.drag_impulse,
+                   "unbalanced_impulse": state.unbalanced_impulse,
                    "counters": np.array([state.counters[k] for k in sorted(state.counters)]),
                    "counter_names": np.array(sorted(state.counters)),
                    "next_id": np.array(state.particles.next_id), "p_epoch": np.array(state.particles.epoch),
                    "stop": np.array(json.dumps(state.stop))})
     if f.polymer_stress is not None:
         arrays["fluid_tau"] = f.polymer_stress
+    if f.predicted_porosity is not None:
+        arrays["fluid_eps_predicted"] = f.predicted_porosity
     arrays.update({f"p_{name}": getattr(state.particles, name) for name in _PARTICLE_ARRAYS})
     arrays.update({f"collisions_{name}": a for name, a in problem.collisions.state_arrays().items()})
     if problem.injector is not None:
@@ -315,7 +340,8 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
                                        f"resume bit-identically; run again without --resume")
         fluid = FluidState([z[f"fluid_u{c}"] for c in range(3)], z["fluid_p"],
                            [z[f"fluid_eps{c}"] for c in range(3)], z["fluid_eps"],
-                           z["fluid_tau"] if "fluid_tau" in z else None, float(z["fluid_time"]))
+                           z["fluid_tau"] if "fluid_tau" in z else None, float(z["fluid_time"]),
+                           z["fluid_eps_predicted"] if "fluid_eps_predicted" in z else None)
         parts = Particles(z["p_x"], z["p_d"], z["p_rho"], v=z["p_v"], omega=z["p_omega"], weight=z["p_weight"])
         parts.ids, parts.flags = z["p_ids"].copy(), z["p_flags"].copy()
         parts.next_id, parts.epoch = int(z["next_id"]), int(z["p_epoch"])
@@ -325,7 +351,8 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
         # and the criteria's history starts again at the resume
         stop = json.loads(str(z["stop"])) if "stop" in z.files else new_stop_record()
         state = SettlingState(fluid, parts, int(z["step"]), [z[f"deferred{c}"] for c in range(3)], counters,
-                              z["exchanged"].copy(), z["drag_impulse"].copy(), stop)
+                              z["exchanged"].copy(), z["drag_impulse"].copy(), stop,
+                              z["unbalanced_impulse"].copy() if "unbalanced_impulse" in z.files else np.zeros(3))
         problem.collisions.restore({k[len("collisions_"):]: z[k] for k in z.files if k.startswith("collisions_")})
         if problem.injector is not None:
             problem.injector.restore(z["injector"])

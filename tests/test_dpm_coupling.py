@@ -132,6 +132,43 @@ def test_hindered_settling_follows_richardson_zaki(phi):
     assert abs(hindered_settling_error(phi, placement="lattice")) < 1e-12
 
 
+def closed_column_settling(phi, steps, dt=0.03):
+    """A simple cubic lattice at solid fraction phi filling a column of 2 x 2 x 16 cells, two
+    spheres a cell along each axis, periodic across and closed at the bottom and top, released from
+    rest. Returns, after each step, the mean settling velocity of the spheres in the middle half of
+    the column (m/s, downward positive)."""
+    a = (np.pi / 6 * D ** 3 / phi) ** (1 / 3)           # lattice spacing for phi
+    n = (4, 4, 32)
+    x = (np.stack(np.meshgrid(*[np.arange(m) for m in n], indexing="ij"), -1).reshape(-1, 3) + 0.5) * a
+    grid = Grid.from_box((0, 0, 0), tuple(a * m for m in n), (2, 2, 16), (True, True, False))
+    solver = settling_solver(grid, make_drag_model("richardson_zaki"))
+    state = solver.initial_state(Particles(x, D, RHO_P))
+    middle = (x[:, 2] > 0.25 * a * n[2]) & (x[:, 2] < 0.75 * a * n[2])
+    history = []
+    for _ in range(steps):
+        solver.step(state, dt)
+        history.append(-state.particles.v[middle, 2].mean())
+    return np.array(history)
+
+
+@pytest.mark.verification
+@pytest.mark.parametrize("phi", [0.3, 0.55])
+def test_dense_suspension_in_a_closed_column_settles_at_richardson_zaki(phi):
+    """In a closed column the mixture's volume flux is zero, so the spheres in the column's
+    uniform middle settle at U_Stokes (1 - phi)^4.65 in the frame of the walls, once they have
+    reached it; the fluid must make room for them in the step they move. With d(eps)/dt taken from
+    the previous step instead, the back-flow the fluid made for last step's motion carried the
+    stiff spheres (dt / tau = 27) back: at phi 0.55 the mean swung 2.2, -0.5, 2.8, -1.2, 3.7, ...
+    times the law from step to step, at phi 0.6 2.5, -1.3, 4.4, -4.1, 8.6 (it grows once phi /
+    (1 - phi) > 1). Measured with the volume flux implicit, from the fourth step on: within 4.1e-4
+    of the law at phi 0.3 and 0.55 (the first steps start from rest with no pressure field; the
+    top and bottom layers, where the porosity jumps, reach the middle only after ~10 steps)."""
+    law = U_STOKES * (1 - phi) ** 4.65
+    history = closed_column_settling(phi, steps=6) / law
+    print(f"phi {phi}: settling / Richardson-Zaki by step " + " ".join(f"{h:.5f}" for h in history))
+    assert np.all(np.abs(history[3:] - 1) < 1e-3)
+
+
 #: Random placement on the 3^3 grid at phi 0.2, t = 0.04 s: mean and standard deviation over seeds
 #: of the error against Richardson-Zaki (benchmarks/settling_fluctuations.md, seeds 1-20).
 RANDOM_PLACEMENT_BIAS = (0.0853, 0.0330)

@@ -5,7 +5,8 @@ import pytest
 import scipy.sparse as sp
 
 from dpm.coupling import ParticleGrid, Stencil, implicit_coupling
-from dpm.fluid import Boundary, FluidProblem, FluidProperties, FluidSolver, FluidState, ViscousOperator
+from dpm.fluid import (Boundary, FluidProblem, FluidProperties, FluidSolveError, FluidSolver, FluidState,
+                       ViscousOperator, _zero_rows)
 from dpm.fluid_krylov import BandedCholesky, BandOrders, LSCPreconditioner, fgmres
 from dpm.grid import Grid
 from dpm.scene import annulus_solid
@@ -135,10 +136,11 @@ def test_lsc_matches_the_direct_solve_and_a_reused_preconditioner_meets_the_tole
         for a, b in zip(new.velocity + [new.pressure], exact.velocity + [exact.pressure]):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * np.abs(b).max())
         state = exact
-    # a fresh preconditioner: a handful of iterations from rest (8 measured with the scaled residual,
-    # which counts the continuity rows; 4-6 before, when ||b|| left them out); reused on a new bed
-    # (every parcel moved) it still converges, in more
-    assert iterations[0] <= 10, iterations
+    # a fresh preconditioner: a handful of iterations from rest (11 measured: 8 before the particles'
+    # volume flux was made implicit in the continuity rows, which the preconditioner takes lumped,
+    # fluid_krylov's docstring; 4-6 before the residual was scaled to count those rows); reused on a
+    # new bed (every parcel moved) it still converges, in more
+    assert iterations[0] <= 14, iterations
     assert max(iterations[1:]) <= 40, iterations
     assert lsc._preconditioner_for == ("lsc", report.unknowns)
 
@@ -167,7 +169,10 @@ def test_band_filled_factors_are_the_definitions(periodic):
         x = rng.standard_normal(free.size)
         np.testing.assert_allclose(pre.velocity[c].solve(A_ff @ x), x, rtol=1e-9, atol=0)
         np.testing.assert_allclose(pre.inverse_diagonal[c], 1.0 / A[c].diagonal(), rtol=1e-14, atol=0)
-    B, D = system.pressure_blocks()
+    B, _ = system.pressure_blocks()
+    # D with the particles' volume flux lumped (fluid_krylov's docstring)
+    D = [_zero_rows(div @ sp.diags(system.lumped_flux_weight(c)), system.pinned)
+         for c, div in enumerate(system.operators.divergence)]
     L = -sum(d @ sp.diags(1.0 / a.diagonal()) @ b for d, a, b in zip(D, A, B))
     cells = np.flatnonzero(~system.pinned)
     L = (0.5 * (L + L.T)).tocsr()[cells][:, cells]
@@ -253,3 +258,22 @@ def test_lsc_rebuilds_its_preconditioner_after_a_slow_solve():
     b = built[True]
     assert b[1] is b[0] and b[2] is not b[1] and b[3] is not b[2]   # after the slow step: every step
     assert all(p is built[False][0] for p in built[False])          # else kept for 100 steps
+
+
+@pytest.mark.unit
+def test_a_step_whose_lsc_solve_stagnates_is_solved_directly_and_counted():
+    # lsc allowed too few iterations to converge: the step falls back to splu, to the same answer
+    # as a direct solver's, and is counted; a system above fallback_limit still fails
+    problem = channel()
+    state = FluidState.at_rest(problem)
+    eps_c, eps_f, coupling = particle_step(problem, 0)
+    lsc = FluidSolver(problem, method="lsc", rtol=1e-8, max_iterations=2)
+    new, report = lsc.step(state, 0.1, eps_c, eps_f, coupling)
+    exact, _ = FluidSolver(problem, method="direct", rtol=1e-8, direct_limit=10 ** 6).step(state, 0.1, eps_c, eps_f,
+                                                                                          coupling)
+    assert report.method == "direct" and lsc.fallbacks == 1
+    for a, b in zip(new.velocity + [new.pressure], exact.velocity + [exact.pressure]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * np.abs(b).max())
+    strict = FluidSolver(problem, method="lsc", rtol=1e-8, max_iterations=2, fallback_limit=10)
+    with pytest.raises(FluidSolveError):
+        strict.step(state, 0.1, eps_c, eps_f, coupling)

@@ -7,7 +7,7 @@ from scipy.optimize import brentq
 
 from dpm.collisions import CollisionModelError, ParticleForcing, make_collision_model
 from dpm.grid import Grid
-from dpm.particles import Particles
+from dpm.particles import Particles, held_components
 from dpm.walls import Cylinder, Walls
 
 # the seed's channel suspension (DESIGN.md section 5): glass in glycerol/water
@@ -282,3 +282,78 @@ def test_skipping_the_walls_far_from_parcels_changes_nothing():
     assert bounced > 100
     np.testing.assert_array_equal(skipping.x, every.x)
     np.testing.assert_array_equal(skipping.v, every.v)
+
+
+
+@pytest.mark.unit
+def test_predicted_holds_are_the_holds_the_limiter_makes():
+    """The fluid coupling takes as held at rest the components the packing limiter will cap
+    (dpm.coupling, "Held parcels"), predicted before the step from the same packing force and
+    forcing. With dt / tau = 1.3e4 a parcel's start velocity (which damping and isotropy change
+    first in the step, and the prediction leaves out) is forgotten in the step, so on a sheared
+    bed in the seed's channel the prediction must be exactly the holds the step makes."""
+    dt = 0.1
+    grid = Grid.from_box((0, 0, 0), (5e-3, CHANNEL_W, CHANNEL_H), (5, 4, 10), (True, False, False))
+    rng = np.random.default_rng(2)
+    n = int(0.05 * CHANNEL_H * 5e-3 * CHANNEL_W / (np.pi / 6 * D ** 3 * 10))   # phi 0.05 as a bed 0.4 mm deep
+    p = Particles(np.c_[rng.random(n) * 5e-3, D / 2 + rng.random(n) * (CHANNEL_W - D),
+                        D / 2 + rng.random(n) * 0.4e-3], d=D, rho=RHO_P, weight=10.0)
+    model = make_collision_model("mppic", Walls.box(grid), seed=1)
+    model.prepare(p, grid, dt)
+    held = 0
+    for _ in range(30):
+        y, z = p.x[:, 1] / CHANNEL_W, p.x[:, 2] / CHANNEL_H
+        uf = np.zeros((n, 3))
+        uf[:, 0] = 16 * 8e-3 * y * (1 - y) * z * (1 - z)      # a duct-like shear along x
+        forcing = ParticleForcing(uf, np.full(n, 1.0 / TAU), np.tile([0.0, 0.0, -G * (1 - RHO_F / RHO_P)], (n, 1)))
+        predicted = model.predict_held(p, grid, forcing, dt)
+        model.advance(p, grid, forcing, dt)
+        np.testing.assert_array_equal(predicted, held_components(p.flags))
+        held = max(held, int(predicted.sum()))
+    print(f"most components held in a step: {held} of {3 * n}")
+    assert held > 0.05 * p.n            # the limiter did hold parcels
+
+
+def bed_under_upflow(rigid_packing, superficial=0.2 * U_STOKES, steps=60, dt=0.1, seed=3):
+    """A bed of single spheres (solid fraction ~0.55 over the lower 1.5 mm of a closed 1 x 1 x 4 mm
+    column of 4 x 4 x 16 cells, placed at random with ``seed``), clear fluid entering at the bottom
+    at ``superficial`` (m/s) and leaving at the top, Stokes drag (<F> = 1), MPPIC, coupled both
+    ways. Returns the state, the mean drag on the parcels over the last step (N), the parcel count
+    and the largest mean |v| over the last half of the run (m/s)."""
+    from dpm.drag import make_drag_model
+    from dpm.fluid import Boundary, FluidProblem, FluidProperties, FluidSolver
+    from dpm.simulation import SettlingProblem, SettlingSolver
+
+    grid = Grid.from_box((0, 0, 0), (1e-3, 1e-3, 4e-3), (4, 4, 16))
+    n = int(0.55 * 1e-6 * 1.5e-3 / (np.pi / 6 * D ** 3))
+    rng = np.random.default_rng(seed)
+    parts = Particles(np.c_[D / 2 + rng.random((n, 2)) * (1e-3 - D), D / 2 + rng.random(n) * (1.5e-3 - D)],
+                      d=D, rho=RHO_P)
+    fluid = FluidProblem(grid, FluidProperties(RHO_F, ETA), {"z-": Boundary("inflow", flow_rate=superficial * 1e-6),
+                                                          "z+": Boundary("outflow")})
+    model = make_collision_model("mppic", Walls.box(grid), seed=1, rigid_packing=rigid_packing)
+    problem = SettlingProblem(fluid, (0.0, 0.0, -G), make_drag_model("stokes"), model)
+    model.prepare(parts, grid, dt)
+    solver = SettlingSolver(problem, FluidSolver(fluid, method="direct"))
+    state = solver.initial_state(parts)
+    speed = []
+    for _ in range(steps):
+        before = state.drag_impulse.copy()
+        solver.step(state, dt)
+        speed.append(np.abs(state.particles.v).mean())
+    return state, (state.drag_impulse - before) / dt, n, max(speed[steps // 2:])
+
+
+@pytest.mark.verification
+def test_a_rigid_bed_under_upflow_stays_at_rest():
+    """Clear fluid rising at a fifth of U_Stokes through a resting bed, below fluidisation (the drag
+    and the pressure gradient lift each sphere by well under its weight): the bed must stay at
+    rest. With cells at or above random loose packing (0.55) held as a rigid skeleton, the parcels'
+    mean |v| over steps 30-60 is at most 0.041 U_Stokes (measured), and the parcels stay in the
+    column. Without it, the free parcels' packing forces, explicit in the fluid, drove a
+    circulation: 0.65 U_Stokes by then and 15-20 U_Stokes peaks later (before session 12's held
+    coupling the run reached 1e9 U_Stokes within 5 steps)."""
+    state, drag, n, speed = bed_under_upflow(0.55)
+    print(f"largest mean |v| over steps 30-60 = {speed / U_STOKES:.3f} U_Stokes")
+    assert speed < 0.1 * U_STOKES
+    assert state.particles.n == n

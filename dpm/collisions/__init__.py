@@ -90,6 +90,15 @@ class CollisionModel:
         self.finish_step(particles, grid)
         return drag
 
+    #: whether the model holds parcels at rest (then it defines :meth:`predict_held`)
+    holds_parcels = False
+
+    def predict_held(self, particles, grid, forcing: ParticleForcing, dt: float):
+        """(n, 3) bool: the velocity components the model expects to hold at rest this step under
+        ``forcing`` (the last step's fluid; :mod:`dpm.coupling`, "Held parcels"). Only models with
+        ``holds_parcels``; ``"none"`` holds nothing."""
+        raise NotImplementedError(f"{self.name} holds no parcels")
+
     def state_arrays(self) -> dict:
         """The model's own evolving state (contact springs, step counters) as named arrays, for a
         checkpoint; :meth:`restore` takes them back. Nothing for ``"none"``."""

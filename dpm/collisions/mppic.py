@@ -45,6 +45,9 @@ Per fluid step:
    C = 1/8 below the 3-D stability bound 1/6: it moves parcels only out of over-packed cells,
    down the excess, for any dt; velocities (and so the drag exchanged) are untouched.
 7. Wall bounces (as ``"none"``, in the pass of 3-6) and periodic wrapping.
+8. With ``rigid_packing`` below 1, the parcels of cells at or above it are a rigid skeleton: they
+   end the step where they started, at rest, and feel the drag of a parcel at rest there (the
+   fluid coupling holds them at rest too, :mod:`dpm.coupling`).
 """
 from __future__ import annotations
 
@@ -54,6 +57,7 @@ from numba import prange
 
 from dpm import kernels
 from dpm.collisions import CollisionModel, CollisionModelError
+from dpm.particles import FLAG_HELD
 from dpm.walls import reflect_one
 
 _JIT = dict(cache=True, error_model="numpy")
@@ -61,6 +65,7 @@ _JIT_GRID = dict(cache=True, error_model="numpy", parallel=True, fastmath=True)
 #: C of the projection out of over-packed cells, dx = -C h^2 grad(theta_excess) / theta per step:
 #: an explicit diffusion of the excess with D = C h^2 / dt, below the 3-D stability bound 1/6
 PROJECTION = 0.125
+_HELD_BITS = FLAG_HELD | FLAG_HELD << 1 | FLAG_HELD << 2
 _SMALL = 1e-6   # the smallest theta_cp - theta in the collision time, and the smallest theta divided by
 
 
@@ -183,16 +188,17 @@ def _limited_packing(force, inv_rho, v, uf, inv_tau, accel_ext, step, inv_step, 
     velocity change it causes over the step, dv = a step (step = dt phi1(dt / tau), ``inv_step``
     its inverse), is minmod(dv, -(1 + e) v_0), v_0 the velocity the push would give without it
     (module docstring, step 2; ``decay`` = e^(-dt / tau), :func:`dpm.kernels.relaxed_velocity`).
-    Returns a_pack (m/s^2) and whether it was limited (0 or 1). Selects, not jumps: which case
-    applies follows the random sign of v_0, so a jump is mispredicted about every other parcel."""
+    Returns a_pack (m/s^2) and how it was limited: 0 not at all, 1 dropped (it pushed along the
+    motion), 2 capped (the parcel is held: it ends the step at -e v_0). Selects, not jumps: which
+    case applies follows the random sign of v_0, so a jump is mispredicted about every other parcel."""
     a = force * inv_rho
     v0 = kernels.relaxed_velocity(v, uf * inv_tau + accel_ext, decay, step)
     bound = -(1.0 + restitution) * v0     # the largest change allowed: stop, or bounce e v0
     dv = a * step
     stop = dv * bound <= 0.0              # along the motion: stopped
     cap = abs(dv) > abs(bound)            # against it, beyond the bound: capped at it
-    limited = (stop & (a != 0.0)) | (~stop & cap)
-    return 0.0 if stop else (bound * inv_step if cap else a), int(limited)
+    how = 1 if (stop & (a != 0.0)) else (2 if cap else 0)
+    return 0.0 if stop else (bound * inv_step if cap else a), how
 
 
 @numba.njit(**_JIT)
@@ -237,7 +243,7 @@ def _damp_and_isotropise(v, p, d, ident, theta, u_bar, variance, theta_cp, a_coe
 @numba.njit(parallel=True, **_JIT)
 def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, shape, periodic, uf, inv_tau, accel_ext,
                    theta_cp, a_coef, dt, isotropy, seed, step, restitution, walls, near_wall, wall_restitution, limited,
-                   drag):
+                   drag, flags):
     """Steps 3-7 but the wrapping for every parcel in one pass: the cell state and the face
     fields interpolated to the parcel, damping and isotropy, the limited packing acceleration,
     the exact drag push (:func:`dpm.kernels.push_one`), the projection out of over-packed cells
@@ -251,7 +257,8 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
     and (only given if some cell is over-packed) the projection gradient (1/m); they are
     interpolated as :func:`dpm.kernels.gather` does, in this pass rather than through per-parcel
     arrays written by a gather pass and read back here. Counts the parcels whose packing force
-    was limited in ``limited[0]``."""
+    was limited in ``limited[0]``, and marks in ``flags`` the components it held (FLAG_HELD << c):
+    the fluid solve of the next step takes their drag as that of a parcel at rest there."""
     project = fu.shape[3] > 1
     count = 0
     ix, iy, iz = 1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]
@@ -274,10 +281,12 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
         phi1, phi2, decay = kernels._exponential_factors(dt * inv_tau[p])
         inv_rho, inv_step = 1.0 / rho[p], 1.0 / (dt * phi1)    # one division each for the three components
         hit = 0
+        held = flags[p] & ~_HELD_BITS
         for c in range(3):
-            a, was_limited = _limited_packing(force[c], inv_rho, v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
-                                              dt * phi1, inv_step, decay, restitution)
-            hit = max(hit, was_limited)
+            a, how = _limited_packing(force[c], inv_rho, v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
+                                      dt * phi1, inv_step, decay, restitution)
+            hit = max(hit, min(how, 1))
+            held |= FLAG_HELD << c if how == 2 else 0
             drag[p, c] = q[p, 1] * kernels.push_one(x, v, p, c, uf[p, c], inv_tau[p], accel_ext[p, c] + a, phi1,
                                                     phi2, decay, dt, inv_dt, True)
         if project:
@@ -290,8 +299,31 @@ def update_parcels(x, v, d, rho, ids, q, state, fu, fv, fw, origin, spacing, sha
                or abs(x[p, 2] - start[2]) >= spacing[2])
         if outside or far or near_wall[ux0, uy0, uz0]:
             reflect_one(walls, x, v, p, 0.5 * d[p], wall_restitution)
+        flags[p] = held
         count += hit
     limited[0] += count
+
+
+@numba.njit(parallel=True, **_JIT)
+def predict_holds(x, v, rho, fu, fv, fw, origin, spacing, shape, periodic, uf, inv_tau, accel_ext, dt, restitution,
+                  held):
+    """``held`` (n, 3): the components the packing limiter of :func:`update_parcels` would cap
+    under the forcing (uf, inv_tau, accel_ext), from the packing force on the faces ``fu, fv, fw``.
+    Damping and isotropy, which act first in the step, are left out: a parcel with dt >> tau ends
+    the step near its terminal velocity whatever it started with."""
+    ix, iy, iz = 1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]
+    for p in prange(x.shape[0]):
+        cx0, cx1, cfx, ux0, ux1, ufx = kernels._axis_nodes(x[p, 0], origin[0], ix, shape[0], periodic[0])
+        cy0, cy1, cfy, uy0, uy1, ufy = kernels._axis_nodes(x[p, 1], origin[1], iy, shape[1], periodic[1])
+        cz0, cz1, cfz, uz0, uz1, ufz = kernels._axis_nodes(x[p, 2], origin[2], iz, shape[2], periodic[2])
+        force = (kernels._trilinear(fu, 0, ux0, ux1, ufx, cy0, cy1, cfy, cz0, cz1, cfz),
+                 kernels._trilinear(fv, 0, cx0, cx1, cfx, uy0, uy1, ufy, cz0, cz1, cfz),
+                 kernels._trilinear(fw, 0, cx0, cx1, cfx, cy0, cy1, cfy, uz0, uz1, ufz))
+        phi1, phi2, decay = kernels._exponential_factors(dt * inv_tau[p])
+        for c in range(3):
+            a, how = _limited_packing(force[c], 1.0 / rho[p], v[p, c], uf[p, c], inv_tau[p], accel_ext[p, c],
+                                      dt * phi1, 1.0 / (dt * phi1), decay, restitution)
+            held[p, c] = how == 2
 
 
 class MPPIC(CollisionModel):
@@ -322,13 +354,21 @@ class MPPIC(CollisionModel):
         Normal rebound at walls, in [0, 1].
     seed : int
         Seed of the isotropy model's random numbers (>= 0).
+    rigid_packing : float
+        Solid fraction at or above which a cell's parcels are a rigid skeleton, in (0.3, 1]: held at
+        rest in every component, their packing force unused (1: never). Random loose packing by
+        sedimentation, 0.55 (Jerkins et al. 2008), is where a sphere packing starts to carry load
+        through its contacts. Below it the parcels' packing forces reach the fluid through the drag;
+        in a bed near close packing they (up to 40 g') drove the fluid around a channel bed and a
+        bed under upflow (NOTES.md, session 12).
     """
 
     name = "mppic"
+    holds_parcels = True
 
     def __init__(self, walls=None, packing_pressure=1.0, packing_exponent=3.0, close_packing=0.6,
                  stress_floor=1e-7, restitution=0.9, isotropy=True, packing_restitution=0.0, wall_restitution=0.0,
-                 seed=0):
+                 seed=0, rigid_packing=1.0):
         super().__init__(walls, wall_restitution)
         checks = (("packing_pressure", packing_pressure, packing_pressure > 0, "> 0 Pa"),
                   ("packing_exponent", packing_exponent, 2 <= packing_exponent <= 5, "in [2, 5]"),
@@ -336,7 +376,8 @@ class MPPIC(CollisionModel):
                   ("stress_floor", stress_floor, 0 < stress_floor <= 0.1, "in (0, 0.1]"),
                   ("restitution", restitution, 0 <= restitution <= 1, "in [0, 1]"),
                   ("packing_restitution", packing_restitution, 0 <= packing_restitution <= 1, "in [0, 1]"),
-                  ("seed", seed, isinstance(seed, (int, np.integer)) and seed >= 0, "an integer >= 0"))
+                  ("seed", seed, isinstance(seed, (int, np.integer)) and seed >= 0, "an integer >= 0"),
+                  ("rigid_packing", rigid_packing, 0.3 < rigid_packing <= 1, "in (0.3, 1]"))
         for name, value, ok, valid in checks:
             if not ok:
                 raise CollisionModelError(f"mppic: {name} must be {valid}, got {value!r}")
@@ -344,6 +385,7 @@ class MPPIC(CollisionModel):
         self.close_packing, self.stress_floor = float(close_packing), float(stress_floor)
         self.a_coef = 8.0 * np.sqrt(2.0) / (5.0 * np.pi) * 0.25 * (3.0 - restitution) * (1.0 + restitution)
         self.isotropy, self.packing_restitution, self.seed = bool(isotropy), float(packing_restitution), int(seed)
+        self.rigid_packing = float(rigid_packing)
         self.step = 0
         #: parcel-steps at which the packing force was limited
         self.limited = np.zeros(1, np.int64)
@@ -362,28 +404,57 @@ class MPPIC(CollisionModel):
         with kernels.threads_for(particles.n):
             return self._advance(particles, grid, forcing, dt)
 
-    def _advance(self, particles, grid, forcing, dt):
-        n = particles.n
-        b = self._buffers(n, grid)
-        x = particles.x
-        origin, spacing, shape, periodic = grid.as_arrays()
-        plan = kernels.DepositionPlan(grid, x)
+    def predict_held(self, particles, grid, forcing, dt: float) -> np.ndarray:
+        """(n, 3) bool: the components the packing limiter would hold this step under ``forcing``
+        (the last step's fluid, before the fluid solve; :func:`predict_holds`)."""
+        held = np.empty((particles.n, 3), np.bool_)
+        with kernels.threads_for(particles.n):
+            b, state, faces = self._packing_fields(particles, grid)
+            predict_holds(particles.x, particles.v, particles.rho, *faces, *grid.as_arrays(), forcing.uf,
+                          forcing.inv_tau, forcing.accel, dt, self.packing_restitution, held)
+        held |= self._rigid(particles.x, grid, state[..., 0])[:, None]
+        return held
+
+    def _rigid(self, x, grid, theta) -> np.ndarray:
+        """(n,) bool: the parcels whose cell is at or above ``rigid_packing``."""
+        if self.rigid_packing >= 1.0:
+            return np.zeros(x.shape[0], bool)
+        cell = np.clip(((x - np.asarray(grid.origin)) / np.asarray(grid.spacing)).astype(np.int64), 0,
+                       np.asarray(grid.shape) - 1)
+        return theta[cell[:, 0], cell[:, 1], cell[:, 2]] >= self.rigid_packing
+
+    def _packing_fields(self, particles, grid):
+        """Steps 1-2 (module docstring): the step's work arrays, the cell state and the face fields."""
+        b = self._buffers(particles.n, grid)
+        plan = kernels.DepositionPlan(grid, particles.x)
         parcel_moments(particles.v, particles.d, particles.rho, particles.weight, b["q"])
         plan.scatter(grid, b["moments"], b["q"])     # zero: cell_state clears it after reading
         state, stress = b["state"], b["stress"]
         over_packed = cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent,
                                  self.close_packing, self.stress_floor, state, stress)
-        self.theta = state[..., 0]
         # the projection only where some cell is over-packed (its interpolation costs as much as the force's)
-        stack = 2 if over_packed else 1
-        faces = b["faces"][stack]
-        packing_force_on_faces(stress, state, spacing, periodic, *faces)
+        faces = b["faces"][2 if over_packed else 1]
+        packing_force_on_faces(stress, state, grid.as_arrays()[1], grid.as_arrays()[3], *faces)
+        return b, state, faces
+
+    def _advance(self, particles, grid, forcing, dt):
+        n = particles.n
+        x = particles.x
+        origin, spacing, shape, periodic = grid.as_arrays()
+        b, state, faces = self._packing_fields(particles, grid)
+        self.theta = state[..., 0]
+        rigid = self._rigid(x, grid, self.theta)
+        start = x[rigid]
         drag = np.empty((n, 3))
         update_parcels(x, particles.v, particles.d, particles.rho, particles.ids, b["q"], state, *faces, origin,
                        spacing, shape, periodic, forcing.uf, forcing.inv_tau, forcing.accel, self.close_packing,
                        self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution,
                        self.walls.packed, self._near_wall(grid, particles), self.wall_restitution, self.limited,
-                       drag)
+                       drag, particles.flags)
+        if rigid.any():      # the skeleton stays where it is, at rest, and feels the drag of a parcel at rest
+            x[rigid], particles.v[rigid] = start, 0.0
+            particles.flags[rigid] |= _HELD_BITS
+            drag[rigid] = (b["q"][rigid, 1] * forcing.inv_tau[rigid])[:, None] * forcing.uf[rigid]
         self.step += 1
         particles.wrap_periodic(grid)      # the rest of finish_step: the walls were done in the pass
         return drag
