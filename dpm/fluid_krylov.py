@@ -21,6 +21,8 @@ with the "selfp" Schur approximation D Q^-1 B alone and 8-19 with C lumped onto 
 A_c (prescribed-velocity nodes removed) and L are symmetric positive definite, and after a reverse
 Cuthill-McKee ordering banded: the bandwidth kd is about one cross-section (40-50 nodes for A_c, 91
 cells for L on the channel), so LAPACK's banded Cholesky factors in O(n kd^2) and solves in O(n kd).
+The factors are single precision: a solve reads the whole factor twice and is bound by memory, and
+FGMRES corrects what float32 loses.
 The factors serve several steps (``FluidSolver.preconditioner_reuse``); FGMRES keeps the
 preconditioned directions, so a preconditioner from an earlier step (or any inexact one) still
 converges to the true residual asked for.
@@ -132,6 +134,11 @@ class BandedCholesky:
         The matrix's lower band (entry (i, j), i >= j, at band[i - j, j]); overwritten.
     order : ndarray or None
         order[i] is the unknown placed i-th in ``band`` (None: as given).
+    single : bool
+        Factor and solve in float32 (LAPACK spbtrf/spbtrs), with right-hand sides and solutions
+        in float64. Half the memory traffic of a solve, which is bound by reading the factor; an
+        inexact factor costs FGMRES nothing (it converges to the true residual). A band whose
+        float32 factorisation breaks down is factored in float64 instead (``single`` then False).
 
     Raises
     ------
@@ -139,27 +146,36 @@ class BandedCholesky:
         The matrix is not positive definite.
     """
 
-    def __init__(self, band: np.ndarray, order=None):
-        self.order, self.bandwidth = order, band.shape[0] - 1
-        self.factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
+    def __init__(self, band: np.ndarray, order=None, single: bool = False):
+        self.order, self.bandwidth, self.single = order, band.shape[0] - 1, single
+        info = 1
+        if single:
+            self.factor, info = lapack.spbtrf(band.astype(np.float32), lower=1, overwrite_ab=1)
+            self.single = info == 0
+        if info != 0:
+            self.factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"banded Cholesky: leading minor {info} is not positive definite")
 
     @classmethod
-    def of_matrix(cls, matrix, reorder: bool = False) -> "BandedCholesky":
+    def of_matrix(cls, matrix, reorder: bool = False, single: bool = False) -> "BandedCholesky":
         """The factor of a sparse symmetric positive definite matrix, banded as given or in reverse
         Cuthill-McKee order (:func:`band_order`)."""
         order, bandwidth = band_order(matrix, reorder)
         m = sp.csr_matrix(matrix)
         band = np.zeros((bandwidth + 1, m.shape[0]))
         _add_csr_to_band(m.indptr, m.indices, m.data, band_positions(np.ones(m.shape[0], bool), order), band)
-        return cls(band, order)
+        return cls(band, order, single)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """x with matrix @ x = rhs."""
+        """x with matrix @ x = rhs (float64)."""
+        b = rhs if self.order is None else rhs[self.order]
+        if self.single:
+            x = lapack.spbtrs(self.factor, b.astype(np.float32), lower=1)[0].astype(np.float64)
+        else:
+            x = lapack.dpbtrs(self.factor, b, lower=1)[0]
         if self.order is None:
-            return lapack.dpbtrs(self.factor, rhs, lower=1)[0]
-        x, _ = lapack.dpbtrs(self.factor, rhs[self.order], lower=1)
+            return x
         out = np.empty_like(x)
         out[self.order] = x
         return out
@@ -221,9 +237,11 @@ class LSCPreconditioner:
     ----------
     system : dpm.fluid.SaddlePointSystem
     orders : BandOrders
+    single : bool
+        Factors in float32 (:class:`BandedCholesky`).
     """
 
-    def __init__(self, system, orders: BandOrders):
+    def __init__(self, system, orders: BandOrders, single: bool = True):
         self.system = system
         self.free, self.velocity, self.inverse_diagonal = [], [], []
         for c, fixed in enumerate(system.fixed):
@@ -237,7 +255,7 @@ class LSCPreconditioner:
             diagonal[free] = band[0, position[free]]
             self.free.append(free)
             self.inverse_diagonal.append(1.0 / diagonal)
-            self.velocity.append(BandedCholesky(band, order))
+            self.velocity.append(BandedCholesky(band, order, single))
         position, order = orders.positions[3]
         band = np.zeros((orders.bandwidths[3] + 1, int(np.count_nonzero(position >= 0))))
         for c, fixed in enumerate(system.fixed):
@@ -247,7 +265,7 @@ class LSCPreconditioner:
             _add_commutator_laplacian(*orders.divergence_t[c], s, *orders.gradient[c],
                                       eps * system.operators.node_volume[c], *weight, position, band)
         self.free_cells = np.flatnonzero(~system.pinned)
-        self.laplacian = BandedCholesky(band, order)
+        self.laplacian = BandedCholesky(band, order, single)
 
     def velocity_solve(self, c: int, r: np.ndarray) -> np.ndarray:
         """A_c^-1 r: prescribed values as they are, the free nodes from the Cholesky factor."""

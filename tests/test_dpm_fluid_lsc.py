@@ -159,7 +159,7 @@ def test_band_filled_factors_are_the_definitions(periodic):
     system = solver._assemble(FluidState.at_rest(problem), 0.1, eps_c, solver._inflow_porosity(eps_f), coupling,
                               [np.zeros(l.size) for l in problem.face_lattices])
     orders = BandOrders(problem, solver._operators, reorder=periodic[0])
-    pre = LSCPreconditioner(system, orders)
+    pre = LSCPreconditioner(system, orders, single=False)
     assert (pre.laplacian.order is not None) == periodic[0]
     rng = np.random.default_rng(6)
     A = [system.momentum_matrix(c) for c in range(3)]
@@ -178,6 +178,30 @@ def test_band_filled_factors_are_the_definitions(periodic):
     L = (0.5 * (L + L.T)).tocsr()[cells][:, cells]
     x = rng.standard_normal(cells.size)
     np.testing.assert_allclose(pre.laplacian.solve(L @ x), x, rtol=1e-9, atol=0)
+
+
+@pytest.mark.unit
+def test_single_precision_factors_cost_no_iterations():
+    # float32 factors (half a solve's memory traffic): FGMRES still reaches the true residual, to the
+    # same solution, in the iterations the float64 factors take (a channel with parcels, from rest)
+    problem = channel()
+    solver = FluidSolver(problem, method="lsc")
+    eps_c, eps_f, coupling = particle_step(problem, 2)
+    system = solver._assemble(FluidState.at_rest(problem), 0.1, eps_c, solver._inflow_porosity(eps_f), coupling,
+                              [np.zeros(l.size) for l in problem.face_lattices])
+    orders = BandOrders(problem, solver._operators, reorder=False)
+    scale = system.row_scale()
+    solutions, iterations = [], []
+    for single in (False, True):
+        pre = LSCPreconditioner(system, orders, single=single)
+        assert pre.laplacian.single == single and all(v.single == single for v in pre.velocity)
+        x, residual, its = fgmres(lambda v: scale * system.matvec(v), scale * system.rhs, np.zeros(system.size),
+                                  lambda r: pre(r / scale), 1e-10, 200)
+        assert residual <= 1e-10
+        solutions.append(x)
+        iterations.append(its)
+    assert abs(iterations[1] - iterations[0]) <= 1, iterations
+    np.testing.assert_allclose(solutions[1], solutions[0], rtol=0, atol=1e-7 * np.abs(solutions[0]).max())
 
 
 @pytest.mark.unit
