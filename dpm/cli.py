@@ -11,6 +11,7 @@ before anything is written.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dpm._numba_cache import needs_compile
-from vesuspend.provenance import atomic_write_json, provenance
+from vesuspend.provenance import atomic_write_json, json_default, provenance
 
 #: cold compile of a scene's kernels, measured on a fresh clone (NOTES.md, issue 17)
 COMPILE_TIME = {"none": "a few seconds", "mppic": "about 40 s", "dem_hertz": "about 30 s"}
@@ -85,7 +86,7 @@ def run_scene(args) -> int:
             raise ValueError(f"--resume: no checkpoint at {checkpoint}")
         state = load_checkpoint(checkpoint, runner.solver.problem)
     output = scene["output"]
-    recorder = Recorder(runner, out if output["vtk"] else None)
+    recorder = Recorder(runner, out, output["vtk"], resumed_at=state.step if args.resume else None)
     started = time.perf_counter()
     timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
     announced = {key: np.isfinite(state.stop[key]) for key in EVENTS}
@@ -128,14 +129,22 @@ EVENTS = {"flow_stop_time": lambda stop, state: "inflow stopped" + (
 
 
 class Recorder:
-    """Diagnostics at the output cadence, and the result files at the end."""
+    """Diagnostics at the output cadence, and the result files at the end.
 
-    def __init__(self, runner, vtk_dir=None):
+    Each record is also appended to ``OUT/records.jsonl`` as it is made, so that a long run can be
+    followed (and its history kept) while it runs; a resumed run reads back the records up to its
+    checkpoint's step, so its result holds the whole history, as the straight run's does.
+    """
+
+    def __init__(self, runner, out: Path, vtk: bool, resumed_at: int | None = None):
         from dpm.vtk import VTKSeries
 
         self.runner = runner
-        self.records = []
-        self.vtk = VTKSeries(vtk_dir, runner.solver.problem) if vtk_dir is not None else None
+        self.log = Path(out) / "records.jsonl"
+        self.records = [r for r in read_records(self.log) if r["step"] <= resumed_at] if resumed_at is not None else []
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        self.log.write_text("".join(json.dumps(r, default=json_default) + "\n" for r in self.records))
+        self.vtk = VTKSeries(out, runner.solver.problem) if vtk else None
 
     def __call__(self, state, report):
         from dpm.diagnostics import particle_counts
@@ -155,6 +164,8 @@ class Recorder:
             bed = self.annulus_bed(state)
             record.update(annulus_bed_height_m=bed["height_m"], annulus_bed_packing=bed["packing"])
         self.records.append(record)
+        with self.log.open("a") as log:
+            log.write(json.dumps(record, default=json_default) + "\n")
 
     def annulus_bed(self, state) -> dict:
         """:func:`dpm.diagnostics.annulus_bed` of the state's particles over the box's length along the axis."""
@@ -203,6 +214,18 @@ class Recorder:
             written.update(plot(out, grid, state, x, h, h0, flowing, annulus))
         atomic_write_json(written["result"], result)
         return written
+
+
+def read_records(path: Path) -> list:
+    """The records of ``OUT/records.jsonl``, up to the first line a kill left unfinished; [] if none."""
+    records = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    return records
 
 
 def stop_report(run, state):

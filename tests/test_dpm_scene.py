@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-from dpm.cli import main
+from dpm.cli import main, read_records
 from dpm.scene import SceneError, check_scene, list_scenes, load_scene, scene_directory
 
 SCENES = scene_directory()
@@ -68,6 +68,10 @@ def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
             assert a[key].tobytes() == b[key].tobytes()
     with np.load(straight / "checkpoint.npz") as a, np.load(split / "checkpoint.npz") as b:
         assert a["p_x"].tobytes() == b["p_x"].tobytes() and int(a["step"]) == int(b["step"]) == 15
+    # the whole history, also of the resumed run (records.jsonl is read back up to the checkpoint)
+    records = [json.loads((d / "result.json").read_text())["records"] for d in (straight, split)]
+    assert [r["step"] for r in records[1]] == [5, 10, 15] and records[1] == records[0]
+    assert read_records(split / "records.jsonl") == records[0]
 
 
 
