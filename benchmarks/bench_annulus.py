@@ -41,19 +41,12 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(REPO))
 
-from dpm.scene import build, load_scene, scene_directory  # noqa: E402
+from dpm.scene import build, load_scene, scene_directory, stokes_velocity  # noqa: E402
 from dpm.collisions import dem_hertz  # noqa: E402
 from dpm.simulation import load_checkpoint, save_checkpoint  # noqa: E402
 
 COLUMN = 2.0e-3     # half-width (m) of the column under the axis where the bed is measured
 PHI_TOP = 0.25      # solid fraction (about half a loose packing) that marks the bed's top
-
-
-def stokes_velocity(scene) -> float:
-    """Terminal speed (m/s) of one sphere in the scene's fluid: (rho_p - rho_f) g d^2 / (18 eta)."""
-    pa, fl = scene["particles"], scene["fluid"]
-    g = float(np.linalg.norm(scene["physics"]["gravity"]))
-    return (pa["density"] - fl["density"]) * g * pa["diameter"] ** 2 / (18.0 * fl["viscosity"])
 
 
 def bed(x, d, outer_radius, depth, lower=-COLUMN, upper=COLUMN):
