@@ -478,11 +478,12 @@ class FluidSolver:
         Largest system an lsc solve that does not converge is handed to the direct solver for that
         step (counted in ``fallbacks``); beyond it the step fails.
     rebuild_iterations : int
-        After a solve with a reused lsc preconditioner that took more FGMRES iterations than this,
-        lsc rebuilds it every step until the next scheduled build. On the channel to t = 85 s a fresh
-        one takes 7-8 iterations and one 100 steps old 7-13 (the residual scaled to m/s). The
-        decision depends only on the history since the last scheduled build, so a resumed run still
-        repeats the straight one.
+        FGMRES iterations a reused lsc preconditioner is given. A solve it has not finished by then
+        goes on, from where it got, with a preconditioner built from the step's own system, and lsc
+        then builds one every step until the next scheduled build. (On the channel the parcels move
+        about a cell along x a step and the drag rows change by O(1): at t = 80 s a preconditioner one
+        step old needed 280 iterations against 20 fresh.) The decision depends only on the history
+        since the last scheduled build, so a resumed run still repeats the straight one.
     """
 
     METHODS = ("auto", "direct", "fieldsplit", "lsc")
@@ -704,25 +705,24 @@ class FluidSolver:
             self._preconditioner = LSCPreconditioner(system, self._band_orders)
             self._preconditioner_for = ("lsc", system.size)
         scale = system.row_scale()
-        solution, residual, iterations = self._lsc_fgmres(system, guess, scale)
-        if not fresh and iterations > self.rebuild_iterations:
-            self._rebuild_every_step = True
+        limit = self.max_iterations if fresh else min(self.rebuild_iterations, self.max_iterations)
+        solution, residual, iterations = self._lsc_fgmres(system, guess, scale, limit)
         if not fresh and residual > self.rtol:
-            # stalled with old factors (the channel's bed at t = 90 and 100 s, on the step after a
-            # scheduled build): the same step again with factors of its own system
+            # old factors too far from this step's system: on from there with factors of its own
+            self._rebuild_every_step = True
             self._preconditioner = None
             self._preconditioner = LSCPreconditioner(system, self._band_orders)
-            solution, residual, more = self._lsc_fgmres(system, guess, scale)
+            solution, residual, more = self._lsc_fgmres(system, solution, scale, self.max_iterations)
             iterations += more
         if residual > self.rtol:
             raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
                                   f"solver.rtol {self.rtol:.1e}")
         return solution, residual, iterations
 
-    def _lsc_fgmres(self, system, guess, scale):
+    def _lsc_fgmres(self, system, guess, scale, max_iterations):
         preconditioner = self._preconditioner
         return fgmres(lambda x: scale * system.matvec(x), scale * system.rhs, guess,
-                      lambda r: preconditioner(r / scale), self.rtol, self.max_iterations)
+                      lambda r: preconditioner(r / scale), self.rtol, max_iterations)
 
     def _solve_fieldsplit(self, system, guess, step_index):
         from petsc4py import PETSc

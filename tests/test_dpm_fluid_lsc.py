@@ -265,23 +265,27 @@ def test_auto_picks_lsc_for_the_channel_and_fieldsplit_for_a_wide_grid():
 
 @pytest.mark.unit
 def test_lsc_rebuilds_its_preconditioner_after_a_slow_solve():
+    # a reused preconditioner gets rebuild_iterations; a solve it leaves unfinished goes on with a
+    # fresh one, to the tolerance, and from then on every step gets a fresh one
     problem = channel(30)
-    built = {}
+    built, counts = {}, {}
     for slow in (True, False):
         solver = FluidSolver(problem, method="lsc", rtol=1e-12, preconditioner_reuse=100)
         state, preconditioners, iterations = FluidState.at_rest(problem), [], []
         for step in range(4):
             eps_c, eps_f, coupling = particle_step(problem, min(step, 2))   # steps 3 and 4 on one bed
             state, report = solver.step(state, 0.1, eps_c, eps_f, coupling)
+            assert report.residual <= 1e-12
             preconditioners.append(solver._preconditioner)
             iterations.append(report.iterations)
-            # slow: more iterations than the fresh preconditioner's first solve; else: never
-            solver.rebuild_iterations = iterations[0] if slow else 1000
-        assert iterations[1] > iterations[0], iterations   # the step-1 preconditioner on a new bed
-        built[slow] = preconditioners
+            # slow: fewer iterations than the fresh preconditioner's first solve; else: plenty
+            solver.rebuild_iterations = iterations[0] - 2 if slow else 1000
+        built[slow], counts[slow] = preconditioners, iterations
+    # the step-1 preconditioner on a new bed needs more than the fresh one's count
+    assert counts[False][1] > counts[True][0] - 2, counts
     b = built[True]
-    assert b[1] is b[0] and b[2] is not b[1] and b[3] is not b[2]   # after the slow step: every step
-    assert all(p is built[False][0] for p in built[False])          # else kept for 100 steps
+    assert b[1] is not b[0] and b[2] is not b[1] and b[3] is not b[2]   # cut off, then every step
+    assert all(p is built[False][0] for p in built[False])              # else kept for 100 steps
 
 
 @pytest.mark.unit
