@@ -110,11 +110,13 @@ def instrumented(scene, fluid_module, late, reuse):
     return run, state, clock
 
 
-def timed_window(scene, fluid_module, steps, late, label, reuse):
+def timed_window(scene, fluid_module, steps, late, label, reuse, output=None):
     """Per-step seconds by phase over ``steps`` steps after a first one. The first step (caches
     warmed, the preconditioner built) is left out of the means; what it spent in the fluid solve
     beyond a mean step is the preconditioner's build, spread over ``reuse`` steps (no second build
-    falls inside the window: ``steps`` < ``reuse``)."""
+    falls inside the window: ``steps`` < ``reuse``). ``output``: the output phase's seconds, if
+    measured already (it does not depend on the fluid module; today's run record and checkpoint
+    read fields that BEFORE's solver and state do not have)."""
     run, state, clock = instrumented(scene, fluid_module, late, reuse)
     iterations, methods, history = [], set(), []
     for _ in range(steps + 1):
@@ -135,7 +137,7 @@ def timed_window(scene, fluid_module, steps, late, label, reuse):
         "collisions": mean("collisions"),
         "particles": mean("settling step") - mean("fluid step") - mean("collisions"),
     }
-    per_step["output"] = output_seconds(run, state)
+    per_step["output"] = output_seconds(run, state) if output is None else output
     return {"scene": scene.name, "window": label, "fluid": fluid_module.__name__, "method": "/".join(sorted(methods)),
             "parcels": report["particles"], "time_s": state.time, "steps": steps,
             "iterations": float(np.mean(iterations[1:])), "build_s": build, "reuse": reuse, **per_step,
@@ -147,10 +149,11 @@ def output_seconds(run, state):
     from dpm.cli import Recorder
 
     out = run.scene["output"]
-    start = time.perf_counter()
-    Recorder(run)(state, {"step": state.step})
-    record = time.perf_counter() - start
     with tempfile.TemporaryDirectory() as tmp:
+        recorder = Recorder(run, Path(tmp), False)
+        start = time.perf_counter()
+        recorder(state, {"step": state.step})      # the record and its line in records.jsonl
+        record = time.perf_counter() - start
         start = time.perf_counter()
         save_checkpoint(Path(tmp) / "checkpoint.npz", state, run.solver.problem)
         checkpoint = time.perf_counter() - start
@@ -240,19 +243,29 @@ def main(argv=None):
     load_before = os.getloadavg()[0]
     before = fluid_module_before()
     windows = [("start", None)] + ([("late", args.late)] if args.late.exists() else [])
-    rows = []
+    rows, failed = [], []
     for name in args.scenes:
         scene = load_scene(scene_directory() / f"{name}.toml")
         for label, late in windows:
             # before: the scenes' preconditioner_reuse was 10 then
+            output = None
             for module, steps, reuse in ((dpm.fluid, args.steps, scene["solver"]["preconditioner_reuse"]),
                                          (before, args.steps_before, 10)):
-                rows.append(timed_window(scene, module, steps, late, label, reuse))
+                try:
+                    rows.append(timed_window(scene, module, steps, late, label, reuse, output))
+                except module.FluidSolveError as error:
+                    if module is dpm.fluid:
+                        raise
+                    failed.append(f"{name}, {label} window: the fluid of {BEFORE} failed on this state ({error}); "
+                                  f"its full-run figure uses the other window only.")
+                    print(failed[-1], flush=True)
+                    continue
+                output = rows[-1]["output"]
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
     full = full_run(rows)
     extra = [f"Measured: {label}: {seconds} s wall time." for label, seconds in
              (item.rsplit("=", 1) for item in args.full_run)]
-    extra += args.note
+    extra += failed + args.note
     if len(windows) == 1:
         extra.append("No late state was given: the extrapolation uses the first steps only (few parcels), "
                      "a lower bound.")
