@@ -257,7 +257,7 @@ def main(argv=None):
                     if module is dpm.fluid:
                         raise
                     failed.append(f"{name}, {label} window: the fluid of {BEFORE} failed on this state ({error}); "
-                                  f"its full-run figure uses the other window only.")
+                                  f"its full-run figure uses the other window only (from the start window: a lower bound, not comparable with the after row).")
                     print(failed[-1], flush=True)
                     continue
                 output = rows[-1]["output"]
