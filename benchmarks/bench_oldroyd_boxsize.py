@@ -45,7 +45,8 @@ COLUMNS = ["h_sphere", "ns", "seed", "side_a", "Wi", "K_N", "K", "K_over_K_N", "
 
 
 def configurations(folder: Path) -> dict[int, dict]:
-    """``{seed: {"newtonian": record, Wi: record, ...}}`` of one study's folder."""
+    """``{seed: {"newtonian": record, Wi: record, ...}}`` of one study's folder (any sweep of
+    random configurations with a Newtonian case and Oldroyd-B cases per seed)."""
     out: dict[int, dict] = {}
     for path in sorted(folder.glob("*.json")):
         record = json.loads(path.read_text())
@@ -56,16 +57,17 @@ def configurations(folder: Path) -> dict[int, dict]:
     return out
 
 
-def rows_of(h_sphere: float, configs: dict[int, dict]) -> list[dict]:
-    """CSV rows of one study (one row per configuration and Wi that has a record)."""
+def rows_of(h_sphere: float, configs: dict[int, dict], wis=WIS) -> list[dict]:
+    """CSV rows of one study (one row per configuration and Wi of ``wis`` that has a record);
+    ``wall_s_config`` (s) is NaN unless the configuration reached every Wi of ``wis``."""
     rows = []
     for seed, recs in sorted(configs.items()):
         newt = recs.get("newtonian")
         if newt is None:
             continue
         K_N = newt["result"]["K"]
-        wall_config = newt["wall_s"]["total"] + sum(recs[w]["wall_s"]["total"] for w in WIS if w in recs)
-        for Wi in WIS:
+        wall_config = newt["wall_s"]["total"] + sum(recs[w]["wall_s"]["total"] for w in wis if w in recs)
+        for Wi in wis:
             if Wi not in recs:
                 continue
             r = recs[Wi]
@@ -81,7 +83,8 @@ def rows_of(h_sphere: float, configs: dict[int, dict]) -> list[dict]:
                 "c_max_eig": path[Wi]["conformation"]["c_max_eigenvalue"],
                 "force_balance_consistent": r["result"]["force_balance_rel_diff_consistent"],
                 "wall_s_newtonian": newt["wall_s"]["total"], "wall_s_wi": path[Wi]["wall_time_s"],
-                "wall_s_config": wall_config if all(w in recs for w in WIS) else float("nan"),
+                "wall_s_case": r["wall_s"]["total"],
+                "wall_s_config": wall_config if all(w in recs for w in wis) else float("nan"),
                 "peak_rss_mb": r.get("peak_memory_mb", float("nan"))})
     return rows
 
@@ -98,11 +101,16 @@ def _fmt(x, digits=4):
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-def configuration_table(rows: list[dict]) -> str:
+def configuration_table(rows: list[dict], wis=WIS, c_wi: float = 2.0) -> str:
+    """Markdown table, one line per (h_sphere, ns, seed) of ``rows``: K_N, K(Wi) and K/K_N at each
+    Wi of ``wis``, Newton iterations per Wi, the largest Krylov count, the largest eigenvalue of
+    the conformation at Wi ``c_wi``, the worst force balance, the configuration's wall time (s)
+    and peak RSS."""
     lines = ["| h_sphere | ns | side / a | seed | unknowns (O-B / Stokes) | K_N | K(0.01)/K_N | "
-             + " | ".join(f"K({w:g}) | K/K_N ({w:g})" for w in WIS)
-             + " | Newton its (0.5/1/2) | max Krylov its | max eig c (Wi 2) | force balance | wall s / config | peak RSS GB |",
-             "|---" * (7 + 2 * len(WIS) + 6) + "|"]
+             + " | ".join(f"K({w:g}) | K/K_N ({w:g})" for w in wis)
+             + f" | Newton its ({'/'.join(f'{w:g}' for w in wis)}) | max Krylov its | max eig c (Wi {c_wi:g})"
+             + " | force balance | wall s / config | peak RSS GB |",
+             "|---" * (7 + 2 * len(wis) + 6) + "|"]
     by_key: dict[tuple, dict[float, dict]] = {}
     for row in rows:
         by_key.setdefault((row["h_sphere"], row["ns"], row["seed"]), {})[row["Wi"]] = row
@@ -111,12 +119,12 @@ def configuration_table(rows: list[dict]) -> str:
         cells = [f"{h:g}", str(ns), f"{first['side_a']:.2f}", str(seed),
                  f"{first['unknowns']:,} / {first['unknowns_newtonian']:,}", _fmt(first["K_N"]),
                  _fmt(first["K_001_over_K_N"])]
-        for w in WIS:
+        for w in wis:
             r = recs.get(w)
             cells += [_fmt(r["K"]) if r else "-", _fmt(r["K_over_K_N"]) if r else "-"]
-        cells += ["/".join(str(recs[w]["newton_its"]) if w in recs else "-" for w in WIS),
+        cells += ["/".join(str(recs[w]["newton_its"]) if w in recs else "-" for w in wis),
                   str(max(r["krylov_max"] for r in recs.values())),
-                  f"{recs[2.0]['c_max_eig']:.0f}" if 2.0 in recs else "-",
+                  f"{recs[c_wi]['c_max_eig']:.0f}" if c_wi in recs else "-",
                   f"{max(r['force_balance_consistent'] for r in recs.values()):.1e}",
                   _fmt(first["wall_s_config"], 0),
                   f"{max(r['peak_rss_mb'] for r in recs.values()) / 1024:.2f}"]

@@ -1,0 +1,256 @@
+"""The Table 2 campaign (issue 18, part 2): <F>(phi, Wi) = (K/K_N of small cells) x <F>_N.
+
+Reads the records of the sweeps fem_dns/cases/oldroyd_table2_{,h03_,h022_}phi{020,012,004}.toml,
+run by benchmarks/run_oldroyd_table2.sh into benchmarks/oldroyd_table2/<study>/ (one JSON per
+case: the Newtonian case and Oldroyd-B Wi = 0.5, 1, 2, 3, 4, beta = 0.5, per random periodic
+configuration of ns = 4 spheres), and the project's Newtonian nc = 5 <F>_N of the seed's box
+(benchmarks/dns_random_arrays_table.csv) and the seed's Table 2
+(vesuspend/data/seed_table2_oldroydb.csv). Writes
+
+- benchmarks/oldroyd_table2_configurations.csv: one row per configuration, mesh and Wi (the
+  columns of bench_oldroyd_boxsize.py, plus phi);
+- benchmarks/oldroyd_table2.csv: the closure table that ``drag-closure fit --table`` reads, h_sphere
+  0.4: the Newtonian rows (Wi 0) of dns_random_arrays_table.csv, and per phi and Wi
+  F = r x <F>_N with r the mean of K/K_N over the configurations (seed Eq. 7 standard error
+  s_r) and std_err = F sqrt((s_r / r)^2 + (s_N / <F>_N)^2); nc is the ratio's;
+- benchmarks/oldroyd_table2_corrected.csv: the same with the mesh correction c applied,
+  F_c = c F, std_err_c = F_c sqrt((std_err / F)^2 + (u_c / c)^2) (below);
+- the tables of benchmarks/oldroyd_table2.md between ``<!-- table2 NAME -->`` and
+  ``<!-- /table2 NAME -->``, NAME = configurations, ratios, mesh, comparison, cost.
+
+Mesh correction, per phi and Wi, from seed 1 run on every mesh: c = r1(finest) / r1(h 0.4), with
+r1 = K/K_N of seed 1 and "finest" the finest mesh that reached that Wi. The meshes are not in
+the asymptotic range (issue 5: the changes between successive meshes grow, and are not of one
+sign), so no order is fitted and nothing is extrapolated: the uncertainty u_c is the largest
+change of r1 between successive meshes, over r1(h 0.4). With two meshes that is |c - 1|: the
+correction is known only to its own size. A (phi, Wi) whose seed 1 has no finer record gets no
+corrected row.
+
+A configuration whose Wi path stopped early (time limit, or steady Newton failed) counts in the
+means of the Wi it reached; every cell gives its nc.
+
+    .venv/bin/python benchmarks/bench_oldroyd_table2.py
+"""
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+from bench_oldroyd_boxsize import (COLUMNS as BOXSIZE_COLUMNS, _fmt, by_seed,  # noqa: E402
+                                   configuration_table, configurations, replace_section, rows_of)
+from closure.table import read_drag_table  # noqa: E402
+from fem_dns.records import standard_error  # noqa: E402
+
+RECORDS = HERE / "oldroyd_table2"
+WIS = (0.5, 1.0, 2.0, 3.0, 4.0)
+#: phi and the tag of its record folders
+PHIS = ((0.04, "phi004"), (0.12, "phi012"), (0.2, "phi020"))
+#: meshes (h_sphere) and the prefix of their record folders; the first is the table's mesh
+MESHES = ((0.4, ""), (0.3, "h03_"), (0.22, "h022_"))
+NEWTONIAN = HERE / "dns_random_arrays_table.csv"
+SEED_TABLE2 = HERE.parent / "vesuspend" / "data" / "seed_table2_oldroydb.csv"
+COLUMNS = ["phi", *BOXSIZE_COLUMNS]
+TABLE_COLUMNS = ["phi", "Wi", "F", "std_err", "rel_std_err", "nc", "beta", "mean_ratio",
+                 "ratio_std_err", "F_N", "F_N_std_err"]
+CORRECTED_COLUMNS = [*TABLE_COLUMNS, "mesh_correction", "mesh_correction_unc", "finest_h_sphere"]
+
+
+def all_rows() -> list[dict]:
+    """Per-configuration rows of every study found (phi, h_sphere, seed, Wi, K_N, K, K/K_N, ...)."""
+    rows = []
+    for phi, tag in PHIS:
+        for h, prefix in MESHES:
+            folder = RECORDS / f"{prefix}{tag}"
+            if folder.is_dir():
+                rows += [{**r, "phi": phi} for r in rows_of(h, configurations(folder), WIS)]
+    return rows
+
+
+def _by_phi(table) -> dict[tuple[float, float], tuple[float, float]]:
+    """``{(phi rounded to 1e-3, Wi): (F, std_err)}`` of a DragTable."""
+    return {(round(float(p), 3), float(w)): (float(f), float(s))
+            for p, w, f, s in zip(table.phi, table.Wi, table.F, table.std_err)}
+
+
+def mean_ratios(rows: list[dict], h_sphere: float = MESHES[0][0]) -> dict[tuple[float, float], tuple]:
+    """``{(phi, Wi): (mean K/K_N, its standard error (seed Eq. 7), nc, seeds)}`` at ``h_sphere``."""
+    out = {}
+    for phi, _ in PHIS:
+        configs = by_seed([r for r in rows if r["phi"] == phi and r["h_sphere"] == h_sphere])
+        for w in WIS:
+            seeds = sorted(s for s, v in configs.items() if w in v)
+            if seeds:
+                x = [configs[s][w]["K_over_K_N"] for s in seeds]
+                out[phi, w] = (float(np.mean(x)), standard_error(x), len(x), seeds)
+    return out
+
+
+def mesh_corrections(rows: list[dict], seed: int = 1) -> dict[tuple[float, float], dict]:
+    """``{(phi, Wi): {"c", "u", "finest", "ratios": {h: K/K_N}}}`` from ``seed`` on every mesh
+    (module docstring: c = r(finest) / r(h 0.4), u = the largest change between successive
+    meshes over r(h 0.4)). Only (phi, Wi) with a record finer than h 0.4 are returned."""
+    out = {}
+    coarse = MESHES[0][0]
+    for phi, _ in PHIS:
+        for w in WIS:
+            ratios = {r["h_sphere"]: r["K_over_K_N"] for r in rows
+                      if r["phi"] == phi and r["seed"] == seed and r["Wi"] == w}
+            hs = sorted(ratios, reverse=True)  # coarse to fine
+            if coarse not in ratios or len(hs) < 2:
+                continue
+            r0 = ratios[coarse]
+            changes = [abs(ratios[b] - ratios[a]) for a, b in zip(hs, hs[1:])]
+            out[phi, w] = {"c": ratios[hs[-1]] / r0, "u": max(changes) / r0, "finest": hs[-1],
+                           "ratios": ratios}
+    return out
+
+
+def closure_rows(ratios: dict, newtonian, corrections: dict | None = None) -> list[dict]:
+    """The closure table's rows: Newtonian rows, then F = r <F>_N per (phi, Wi) with nc >= 2
+    (a single configuration has no standard error), corrected by ``corrections`` if given
+    (only the (phi, Wi) that have one)."""
+    rows = [{"phi": p, "Wi": 0.0, "F": f, "std_err": s, "rel_std_err": s / f, "nc": 5, "beta": 1.0}
+            for (p, w), (f, s) in sorted(newtonian.items()) if w == 0]
+    for (phi, w), (r, s_r, nc, _) in sorted(ratios.items()):
+        if nc < 2 or (round(phi, 3), 0.0) not in newtonian:
+            continue
+        F_N, s_N = newtonian[round(phi, 3), 0.0]
+        F = r * F_N
+        se = F * math.hypot(s_r / r, s_N / F_N)
+        row = {"phi": phi, "Wi": w, "F": F, "std_err": se, "rel_std_err": se / F, "nc": nc,
+               "beta": 0.5, "mean_ratio": r, "ratio_std_err": s_r, "F_N": F_N, "F_N_std_err": s_N}
+        if corrections is not None:
+            if (phi, w) not in corrections:
+                continue
+            c, u = corrections[phi, w]["c"], corrections[phi, w]["u"]
+            Fc = c * F
+            sec = Fc * math.hypot(se / F, u / c)
+            row.update(F=Fc, std_err=sec, rel_std_err=sec / Fc, mesh_correction=c,
+                       mesh_correction_unc=u, finest_h_sphere=corrections[phi, w]["finest"])
+        rows.append(row)
+    return rows
+
+
+def write_csv(path: Path, rows: list[dict], columns: list[str], comment: str) -> None:
+    with open(path, "w", newline="") as f:
+        f.write("".join(f"# {line}\n" for line in comment.splitlines()))
+        writer = csv.DictWriter(f, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def configurations_section(rows: list[dict]) -> str:
+    parts = []
+    for phi, _ in PHIS:
+        sub = [r for r in rows if r["phi"] == phi]
+        if sub:
+            parts.append(f"**phi = {phi:g}**\n\n" + configuration_table(sub, WIS, c_wi=2.0))
+    return "\n\n".join(parts)
+
+
+def ratios_section(ratios: dict) -> str:
+    lines = ["| phi | " + " | ".join(f"K/K_N Wi {w:g} (nc)" for w in WIS) + " |", "|---" * (1 + len(WIS)) + "|"]
+    for phi, _ in PHIS:
+        cells = [f"{ratios[phi, w][0]:.4f} +- {_fmt(ratios[phi, w][1])} ({ratios[phi, w][2]})"
+                 if (phi, w) in ratios else "-" for w in WIS]
+        lines.append(f"| {phi:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def mesh_section(corrections: dict) -> str:
+    hs = [h for h, _ in MESHES]
+    lines = ["| phi | Wi | " + " | ".join(f"K/K_N seed 1, h {h:g}" for h in hs)
+             + " | correction c = finest / h 0.4 | uncertainty u_c |", "|---" * (4 + len(hs)) + "|"]
+    for (phi, w), m in sorted(corrections.items()):
+        lines.append(f"| {phi:g} | {w:g} | " + " | ".join(_fmt(m["ratios"].get(h)) for h in hs)
+                     + f" | {m['c']:.4f} (h {m['finest']:g}) | {m['u']:.4f} |")
+    return "\n".join(lines)
+
+
+def comparison_section(table: list[dict], corrected: list[dict], seed_table) -> str:
+    """Ours against Table 2 per (phi, Wi): the difference in Table 2's standard errors and in the
+    combined ones sqrt(se_T2^2 + se_ours^2), uncorrected and corrected."""
+    seed = _by_phi(seed_table)
+    corr = {(round(r["phi"], 3), r["Wi"]): r for r in corrected}
+    lines = ["| phi | Wi | Table 2 <F> +- s.e. | ours (h 0.4) +- s.e. | diff | diff / s.e. T2 | diff / combined s.e. "
+             "| ours corrected +- s.e. | diff | diff / s.e. T2 | diff / combined s.e. |", "|---" * 11 + "|"]
+    for row in table:
+        key = (round(row["phi"], 3), row["Wi"])
+        if row["Wi"] == 0 or key not in seed:
+            continue
+        F2, s2 = seed[key]
+        cells = [f"{row['phi']:g}", f"{row['Wi']:g}", f"{F2:.3f} +- {s2:.3f}"]
+        for r in (row, corr.get(key)):
+            if r is None:
+                cells += ["-"] * 4
+                continue
+            d = r["F"] - F2
+            cells += [f"{r['F']:.3f} +- {r['std_err']:.3f}", f"{d:+.3f} ({d / F2:+.1%})", f"{d / s2:+.2f}",
+                      f"{d / math.hypot(s2, r['std_err']):+.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def cost_section(rows: list[dict]) -> str:
+    """Wall time (s, loaded core) of each configuration's cases (a case's record time: mesh,
+    set-up and its Wi steps since the previous case's Wi, so Wi 0.5 includes Wi 0.01) and its
+    unknowns."""
+    lines = ["| phi | h_sphere | seed | unknowns (O-B) | Newtonian s | " + " | ".join(f"Wi {w:g} s" for w in WIS)
+             + " | reached Wi | total s |", "|---" * (7 + len(WIS)) + "|"]
+    keys = sorted({(r["phi"], r["h_sphere"], r["seed"]) for r in rows}, key=lambda k: (k[0], -k[1], k[2]))
+    for phi, h, seed in keys:
+        recs = {r["Wi"]: r for r in rows if (r["phi"], r["h_sphere"], r["seed"]) == (phi, h, seed)}
+        first = next(iter(recs.values()))
+        total = first["wall_s_newtonian"] + sum(r["wall_s_case"] for r in recs.values())
+        lines.append(f"| {phi:g} | {h:g} | {seed} | {first['unknowns']:,} | {first['wall_s_newtonian']:.0f} | "
+                     + " | ".join(f"{recs[w]['wall_s_case']:.0f}" if w in recs else "-" for w in WIS)
+                     + f" | {max(recs):g} | {total:.0f} |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    rows = all_rows()
+    write_csv(HERE / "oldroyd_table2_configurations.csv", rows, COLUMNS,
+              "Table 2 campaign (issue 18, part 2): one row per configuration (ns 4), mesh and Wi; "
+              "by benchmarks/bench_oldroyd_table2.py")
+    newtonian = _by_phi(read_drag_table(NEWTONIAN))
+    ratios = mean_ratios(rows)
+    corrections = mesh_corrections(rows)
+    table = closure_rows(ratios, newtonian)
+    corrected = closure_rows(ratios, newtonian, corrections)
+    common = ("F = (mean K/K_N over nc random ns-4 periodic cells, Oldroyd-B beta 0.5, h_sphere 0.4) x "
+              "(<F>_N, nc 5, seed's box, dns_random_arrays_table.csv);\n"
+              "std_err = F sqrt((s.e. ratio / ratio)^2 + (s.e. F_N / F_N)^2); nc is the ratio's; "
+              "Wi 0 rows are dns_random_arrays_table.csv.\nBy benchmarks/bench_oldroyd_table2.py "
+              "(benchmarks/oldroyd_table2.md).")
+    write_csv(HERE / "oldroyd_table2.csv", table, TABLE_COLUMNS,
+              "fem_dns closure table, Table 2 campaign (issue 18, part 2), no mesh correction:\n" + common)
+    write_csv(HERE / "oldroyd_table2_corrected.csv", corrected, CORRECTED_COLUMNS,
+              "fem_dns closure table, Table 2 campaign (issue 18, part 2), mesh correction applied:\n" + common
+              + "\nF here is c F with c = ratio(seed 1, finest mesh) / ratio(seed 1, h 0.4); std_err includes "
+                "its uncertainty u_c\n(the largest change between successive meshes; not an asymptotic estimate).")
+    sections = {"configurations": configurations_section(rows), "ratios": ratios_section(ratios),
+                "mesh": mesh_section(corrections),
+                "comparison": comparison_section(table, corrected, read_drag_table(SEED_TABLE2)),
+                "cost": cost_section(rows)}
+    md = HERE / "oldroyd_table2.md"
+    if md.exists():
+        text = md.read_text()
+        for name, body in sections.items():
+            text = replace_section(text, f"table2 {name}", body)
+        md.write_text(text)
+    for body in sections.values():
+        print(body, end="\n\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
