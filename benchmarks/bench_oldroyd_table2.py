@@ -54,6 +54,7 @@ WIS = (0.5, 1.0, 2.0, 3.0, 4.0)
 PHIS = ((0.04, "phi004"), (0.12, "phi012"), (0.2, "phi020"))
 #: meshes (h_sphere) and the prefix of their record folders; the first is the table's mesh
 MESHES = ((0.4, ""), (0.3, "h03_"), (0.22, "h022_"))
+BOXSIZE = HERE / "oldroyd_boxsize"
 NEWTONIAN = HERE / "dns_random_arrays_table.csv"
 SEED_TABLE2 = HERE.parent / "vesuspend" / "data" / "seed_table2_oldroydb.csv"
 COLUMNS = ["phi", *BOXSIZE_COLUMNS]
@@ -175,6 +176,32 @@ def mesh_section(corrections: dict) -> str:
     return "\n".join(lines)
 
 
+def seed_spread_section() -> str:
+    """How representative seed 1's correction is: the box-size study ran phi 0.2, ns 4 seeds 1-3 at
+    h_sphere 0.4 and 0.3 to Wi 2 (benchmarks/oldroyd_boxsize/{ns4,h03_ns4}; the same meshes and
+    configurations as this campaign's phi 0.2 seeds), so r(h 0.3) / r(h 0.4) per seed there."""
+    wis = (0.5, 1.0, 2.0)
+    coarse = rows_of(0.4, configurations(BOXSIZE / "ns4"), wis)
+    fine = rows_of(0.3, configurations(BOXSIZE / "h03_ns4"), wis)
+    r04 = {(r["seed"], r["Wi"]): r["K_over_K_N"] for r in coarse}
+    r03 = {(r["seed"], r["Wi"]): r["K_over_K_N"] for r in fine}
+    seeds = sorted({s for s, _ in r03})
+    lines = ["| seed | " + " | ".join(f"r(0.3) / r(0.4), Wi {w:g}" for w in wis) + " |", "|---" * (1 + len(wis)) + "|"]
+    cs = {w: [] for w in wis}
+    for seed in seeds:
+        cells = []
+        for w in wis:
+            if (seed, w) in r03 and (seed, w) in r04:
+                cs[w].append(r03[seed, w] / r04[seed, w])
+                cells.append(f"{cs[w][-1]:.4f}")
+            else:
+                cells.append("-")
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    lines.append("| mean +- s.d. | " + " | ".join(f"{np.mean(cs[w]):.4f} +- {np.std(cs[w], ddof=1):.4f}"
+                                                 if len(cs[w]) > 1 else "-" for w in wis) + " |")
+    return "\n".join(lines)
+
+
 def comparison_section(table: list[dict], corrected: list[dict], seed_table) -> str:
     """Ours against Table 2 per (phi, Wi): the difference in Table 2's standard errors and in the
     combined ones sqrt(se_T2^2 + se_ours^2), uncorrected and corrected."""
@@ -238,7 +265,7 @@ def main() -> int:
               + "\nF here is c F with c = ratio(seed 1, finest mesh) / ratio(seed 1, h 0.4); std_err includes "
                 "its uncertainty u_c\n(the largest change between successive meshes; not an asymptotic estimate).")
     sections = {"configurations": configurations_section(rows), "ratios": ratios_section(ratios),
-                "mesh": mesh_section(corrections),
+                "mesh": mesh_section(corrections), "seed spread": seed_spread_section(),
                 "comparison": comparison_section(table, corrected, read_drag_table(SEED_TABLE2)),
                 "cost": cost_section(rows)}
     md = HERE / "oldroyd_table2.md"
