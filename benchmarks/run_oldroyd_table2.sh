@@ -6,8 +6,9 @@
 # (88k) on a loaded core; phi 0.04's cell (side 7.5a, ~287k unknowns at h 0.4 / 0.8) would take
 # about an hour a configuration, so the default below is phi 0.2 and 0.12 interleaved seed by seed,
 # the mesh correction's h_sphere 0.3 seed 1 of phi 0.2 after the second round and of phi 0.12 after
-# the third, then phi 0.2 seed 1 at h 0.22 (the brief's next step) and phi 0.04 seed 1 with whatever
-# time is left.
+# the third; then phi 0.2 seed 1 at h 0.22 before phi 0.12 at h 0.3, because phi 0.2's h 0.3
+# correction came out non-monotone (up at Wi 0.5-1, down at Wi 2-4; issue 5's h 0.22 went up again
+# at Wi 2), so the third mesh says more than a second h 0.3 point; phi 0.04 seed 1 last.
 # Time limits: 15 min (phi 0.2), 25 min (phi 0.12), 40 min (h 0.3 phi 0.12); each resumable.
 #   STOP_LAUNCH_AT="10:05 UTC" KILL_AT="10:10 UTC" nohup bash benchmarks/run_oldroyd_table2.sh \
 #       > results/fem_dns/oldroyd_table2/run.log 2>&1 &
@@ -15,7 +16,7 @@ ITEMS=("$@")
 if [ ${#ITEMS[@]} -eq 0 ]; then
     for seed in 1 2; do ITEMS+=(oldroyd_table2_phi020:$seed:900 oldroyd_table2_phi012:$seed:1500); done
     ITEMS+=(oldroyd_table2_h03_phi020:1:1500 oldroyd_table2_phi020:3:900 oldroyd_table2_phi012:3:1500)
-    ITEMS+=(oldroyd_table2_h03_phi012:1:2400 oldroyd_table2_h022_phi020:1 oldroyd_table2_phi004:1)
+    ITEMS+=(oldroyd_table2_h022_phi020:1 oldroyd_table2_h03_phi012:1:2400 oldroyd_table2_phi004:1)
 fi
 mkdir -p results/fem_dns/oldroyd_table2
 OUT=results/fem_dns/oldroyd_table2 exec bash "$(dirname "$0")/run_oldroyd_tasks.sh" "${ITEMS[@]}"
