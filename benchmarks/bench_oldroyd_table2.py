@@ -153,7 +153,7 @@ def configurations_section(rows: list[dict]) -> str:
     for phi, _ in PHIS:
         sub = [r for r in rows if r["phi"] == phi]
         if sub:
-            parts.append(f"**phi = {phi:g}**\n\n" + configuration_table(sub, WIS, c_wi=2.0))
+            parts.append(f"**phi = {phi:g}**\n\n" + configuration_table(sub, WIS, c_wi=4.0))
     return "\n\n".join(parts)
 
 
