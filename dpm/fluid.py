@@ -699,25 +699,28 @@ class FluidSolver:
             self._rebuild_every_step = False
         fresh = scheduled or self._rebuild_every_step
         if fresh:
-            self._preconditioner = None     # the old factors go before the new ones are made
-            if self._band_orders is None:
-                self._band_orders = BandOrders(self.problem, self._operators, self._operators.pressure_banding()[0])
-            self._preconditioner = LSCPreconditioner(system, self._band_orders)
-            self._preconditioner_for = ("lsc", system.size)
+            self._build_lsc(system)
         scale = system.row_scale()
         limit = self.max_iterations if fresh else min(self.rebuild_iterations, self.max_iterations)
         solution, residual, iterations = self._lsc_fgmres(system, guess, scale, limit)
         if not fresh and residual > self.rtol:
             # old factors too far from this step's system: on from there with factors of its own
             self._rebuild_every_step = True
-            self._preconditioner = None
-            self._preconditioner = LSCPreconditioner(system, self._band_orders)
+            self._build_lsc(system)
             solution, residual, more = self._lsc_fgmres(system, solution, scale, self.max_iterations)
             iterations += more
         if residual > self.rtol:
             raise FluidSolveError(f"fluid solve (lsc): residual {residual:.3e} after {iterations} iterations, "
                                   f"solver.rtol {self.rtol:.1e}")
         return solution, residual, iterations
+
+    def _build_lsc(self, system):
+        """A fresh LSCPreconditioner of ``system``; the old factors go before the new ones are made."""
+        self._preconditioner = None
+        if self._band_orders is None:
+            self._band_orders = BandOrders(self.problem, self._operators, self._operators.pressure_banding()[0])
+        self._preconditioner = LSCPreconditioner(system, self._band_orders)
+        self._preconditioner_for = ("lsc", system.size)
 
     def _lsc_fgmres(self, system, guess, scale, max_iterations):
         preconditioner = self._preconditioner
