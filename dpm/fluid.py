@@ -444,6 +444,11 @@ class SaddlePointSystem:
         return self.eps[c] * self.operators.node_volume[c]
 
 
+def _predicted(state: FluidState) -> np.ndarray:
+    """The cell porosity the last step's particle volume flux led to (its own porosity without one)."""
+    return state.porosity if state.predicted_porosity is None else state.predicted_porosity
+
+
 def _zero_rows(matrix, rows: np.ndarray) -> sp.csr_matrix:
     """``matrix`` (sparse) with the rows where ``rows`` is True set to zero."""
     m = sp.csr_matrix(matrix)
@@ -579,8 +584,7 @@ class FluidSolver:
             solid = sum(self._operators.divergence[c] @ (system.face_flux(c, velocity[c]) - eps_f[c] * velocity[c]
                                                          + self._solid_explicit(coupling, c)) for c in range(3))
             new.predicted_porosity = eps_c + dt * solid / p.grid.cell_volume   # d(eps)/dt = div(solid flux)
-            last = state.porosity if state.predicted_porosity is None else state.predicted_porosity
-            div = self.divergence(new) + (eps_c - last) / dt + solid / p.grid.cell_volume
+            div = self.divergence(new) + (eps_c - _predicted(state)) / dt + solid / p.grid.cell_volume
         else:
             div = self.divergence(new) + (eps_c - state.porosity) / dt
         # with the pressure pinned, that cell carries the volume imbalance of the whole box
@@ -652,8 +656,7 @@ class FluidSolver:
             rhs_u.append(np.where(ops.fixed[c], ops.fixed_value[c], b))
         implicit = coupling is not None and coupling.displacement is not None
         if implicit:   # d(eps)/dt by the particles' flux of this step, plus what the last prediction missed
-            last = state.porosity if state.predicted_porosity is None else state.predicted_porosity
-            rhs_p = -(eps_c - last) * p.grid.cell_volume / dt - sum(
+            rhs_p = -(eps_c - _predicted(state)) * p.grid.cell_volume / dt - sum(
                 ops.divergence[c] @ self._solid_explicit(coupling, c) for c in range(3))
         else:
             rhs_p = -(eps_c - state.porosity) * p.grid.cell_volume / dt
