@@ -15,8 +15,10 @@ Each variant runs the section from its random suspension (phi 0.05, 5 mm high) t
 Variants: ``flow`` (the shipped section: Q = 100 cm3/h by its clear-duct pressure gradient,
 parcel weight 10, dt 0.1 s, rigid_packing 0.55), ``no flow`` (no pressure gradient), ``weight 1``
 (ten times the parcels, a third of the parcel noise), ``no rigid`` (rigid_packing off), ``dt 0.4``
-(four times the step). Writes bed_under_flow.md and .csv next to this file; timings are wall
-times on a shared machine.
+(four times the step), and ``implicit`` (MPPIC's implicit packing, dpm.collisions.mppic step
+5b) with and without the rigid skeleton and with weight 1. Writes bed_under_flow.md and .csv next
+to this file (the variants run replace their rows, the others are kept); timings are wall times
+on a shared machine.
 """
 from __future__ import annotations
 
@@ -45,6 +47,12 @@ VARIANTS = {
     "weight 1": {("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
     "no rigid": {("collisions", "parameters", "rigid_packing"): 1.0},
     "dt 0.4": {("time", "dt"): 0.4},
+    "implicit": {("collisions", "parameters", "packing"): "implicit"},
+    "implicit, no rigid": {("collisions", "parameters", "packing"): "implicit",
+                           ("collisions", "parameters", "rigid_packing"): 1.0},
+    "implicit, no rigid, weight 1": {("collisions", "parameters", "packing"): "implicit",
+                                     ("collisions", "parameters", "rigid_packing"): 1.0,
+                                     ("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
 }
 
 
@@ -126,10 +134,12 @@ def main(argv=None):
         rows, setting = read_csv()
     else:
         start = os.getloadavg()[0]
-        rows = []
+        # the variants run now replace their rows; the others' rows are kept
+        rows = {r["variant"]: r for r in (read_csv()[0] if (HERE / "bed_under_flow.csv").exists() else [])}
         for name in args.variants:
-            rows.append(run_variant(name, args.end))
-            print(rows[-1], flush=True)
+            rows[name] = run_variant(name, args.end)
+            print(rows[name], flush=True)
+        rows = [rows[name] for name in VARIANTS if name in rows]
         setting = f"{machine()}; load average {start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
         write_csv(rows, setting)
     write_page(rows, setting, args.note)

@@ -241,7 +241,7 @@ def response_factor(dt: float, inv_tau: np.ndarray) -> np.ndarray:
     return out
 
 
-def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt, held=None) -> ParticleCoupling:
+def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt, held=None, shift=None) -> ParticleCoupling:
     """The drag impulse of the step as terms of the fluid momentum equation (module docstring).
 
     Parameters
@@ -258,6 +258,10 @@ def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt, hel
     dt : float, s
     held : (n, 3) bool, optional
         Components coupled as held at rest (module docstring, "Held parcels"): phi_1 = 1, v = 0.
+    shift : (n, 3) m/s^2, optional
+        An acceleration that moves the parcels but is not felt by the fluid (MPPIC's implicit
+        packing beyond what carries a parcel's weight, :meth:`dpm.collisions.mppic.MPPIC.packing_acceleration`):
+        in the displacement, not in the force.
 
     Returns
     -------
@@ -280,7 +284,8 @@ def implicit_coupling(pg: ParticleGrid, mass, volume, inv_tau, v, accel, dt, hel
         free = k * v[:, c] + mass * lag * accel[:, c]
         force.append(st.deposit(free if held is None else np.where(held[:, c], 0.0, free)))
         # the part of dx / dt = (1 - phi_1)(U_f + a tau) + phi_1 v not proportional to U_f
-        moved = volume * (np.where(inv_tau > 0, lag * tau, 0.5 * dt) * accel[:, c] + phi * v[:, c])
+        pushed = accel[:, c] if shift is None else accel[:, c] + shift[:, c]
+        moved = volume * (np.where(inv_tau > 0, lag * tau, 0.5 * dt) * pushed + phi * v[:, c])
         displacement.append(st.deposit(moved if held is None else np.where(held[:, c], 0.0, moved)))
     return ParticleCoupling(drag, pressure, force, displacement)
 

@@ -159,8 +159,12 @@ class SettlingSolver:
         buoyant = np.outer(1.0 - fp.fluid.density / parts.rho, p.gravity)
         solver = self.fluid_solver
         if p.two_way:
-            held = self._held(state, pg, uf_old, inv_tau, buoyant, dt) if p.collisions.holds_parcels else None
-            coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant, dt, held)
+            last = ParticleForcing(uf_old, inv_tau,
+                                   buoyant - pg.at_particles(self._gradient(state.fluid)) / parts.rho[:, None])
+            held = self._held(state, last, dt) if p.collisions.holds_parcels else None
+            packing = p.collisions.packing_acceleration(parts, fp.grid, last, dt)
+            felt, shift = (0.0, None) if packing is None else packing
+            coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant + felt, dt, held, shift)
             fluid, report = solver.step(state.fluid, dt, eps_c, eps_f, coupling, state.deferred_force)
         else:
             coupling = None
@@ -194,13 +198,11 @@ class SettlingSolver:
                 "max_divergence": report.max_divergence, "removed": removed, "injected": injected,
                 "particles": parts.n}
 
-    def _held(self, state, pg, uf_old, inv_tau, buoyant, dt):
+    def _held(self, state, forcing, dt):
         """(n, 3) bool: the components coupled as held at rest (:mod:`dpm.coupling`), those the
-        collision model expects to hold under the last step's fluid or held in its last step; None
-        if none."""
+        collision model expects to hold under the last step's fluid (``forcing``) or held in its
+        last step; None if none."""
         parts = state.particles
-        forcing = ParticleForcing(uf_old, inv_tau,
-                                  buoyant - pg.at_particles(self._gradient(state.fluid)) / parts.rho[:, None])
         predicted = self.problem.collisions.predict_held(parts, self.problem.fluid.grid, forcing, dt)
         held = predicted | held_components(parts.flags)
         return held if held.any() else None

@@ -43,9 +43,10 @@ def _channel_column(phi, nz, dt, seed=2, model_seed=1):
     return grid, p, model, forcing
 
 
-def settle_bed(seed=0, model_seed=1):
-    """A 1.25 mm column at theta0 = 0.2 (parcels placed at random with ``seed``) settling for 32 s
-    under packing stress 1 Pa theta^3 / (0.6 - theta) (isotropy model seeded with ``model_seed``).
+def settle_bed(seed=0, model_seed=1, packing="limited", dt=0.02, duration=32.0):
+    """A 1.25 mm column at theta0 = 0.2 (parcels placed at random with ``seed``) settling for
+    ``duration`` s (32 s: the 1.5 mm column settles in ~27 s) in steps of ``dt`` under packing
+    stress 1 Pa theta^3 / (0.6 - theta) (isotropy model seeded with ``model_seed``).
 
     Returns a dict: the largest cell theta ever, the bottom layer's mean theta (history), the mean
     |v_z| at the end, whether parcels and solid volume were conserved, and the bottom theta at which
@@ -54,13 +55,12 @@ def settle_bed(seed=0, model_seed=1):
     theta0, theta_cp = 0.2, 0.6
     p, still = _suspension(theta0, grid, seed=seed)
     model = make_collision_model("mppic", Walls.box(grid), packing_pressure=1.0, packing_exponent=3.0,
-                                 close_packing=theta_cp, seed=model_seed)
-    dt = 0.02
+                                 close_packing=theta_cp, seed=model_seed, packing=packing)
     model.prepare(p, grid, dt)
     n0, volume0 = p.n, p.parcel_volume.sum()
     bottom = []
     peak = 0.0
-    for _ in range(1600):                        # 32 s: the 1.5 mm column settles in ~27 s
+    for _ in range(int(round(duration / dt))):
         model.advance(p, grid, still, dt)
         peak = max(peak, model.theta.max())
         bottom.append(model.theta[:, :, 0].mean())
@@ -90,6 +90,66 @@ def test_packing_stress_stops_a_settling_bed_near_close_packing():
     assert bed["conserved"]
     # the packing stress at the first cell centre carries the weight of the bed above it
     assert bottom[-1] == pytest.approx(bed["expected"], rel=0.01)
+
+
+@pytest.mark.verification
+@pytest.mark.parametrize("dt", [0.04, 0.2])
+def test_implicit_packing_holds_the_bed_where_its_stress_carries_the_weight(dt):
+    """packing = "implicit" (the packing acceleration of a backward-Euler step, module docstring
+    5b) on the same column, at 2x and 10x its step (where the explicit stress is an unstable
+    diffusion near close packing): the bed comes to rest, never beyond close packing, with the
+    bottom theta where the stress at the first cell centre carries the bed's weight. The face
+    diffusivity is the secant of the stress, so that at rest the flux is the explicit force's
+    stress difference, and the bound is the same 1%: measured 0.5495 (dt 0.04) and 0.5476 (dt 0.2)
+    against 0.5513, mean |v_z| 0.003 U_Stokes at 64 s (at 32 s the top layer was still settling:
+    0.016). With the arithmetic mean of sigma' on the faces the bottom theta was 0.5455, 1.0% low."""
+    bed = settle_bed(packing="implicit", dt=dt, duration=64.0)
+    assert bed["peak"] < 0.6
+    assert bed["mean_abs_vz"] < 0.02 * U_STOKES
+    assert bed["conserved"]
+    assert bed["bottom"][-1] == pytest.approx(bed["expected"], rel=0.01)
+
+
+def heap_widths(packing, dt=0.2, times=(80.0, 320.0), seed=4):
+    """A heap of single spheres at theta 0.5 (2 mm wide, 1.5 mm high, placed at random with
+    ``seed``) on the floor of a 10 mm periodic strip of 40 x 1 x 8 cells in still fluid. Returns
+    the rms half-width of its solids along x (m) at ``times`` (s), the largest theta after the
+    first step, and whether every parcel stayed."""
+    grid = Grid.from_box((0, 0, 0), (10e-3, 0.25e-3, 2e-3), (40, 1, 8), (True, True, False))
+    rng = np.random.default_rng(seed)
+    n = int(0.5 * 2e-3 * 0.25e-3 * 1.5e-3 / (np.pi / 6 * D ** 3))
+    p = Particles(np.c_[4e-3 + rng.random(n) * 2e-3, rng.random(n) * 0.25e-3, D / 2 + rng.random(n) * (1.5e-3 - D)],
+                  d=D, rho=RHO_P)
+    model = make_collision_model("mppic", Walls.box(grid), seed=1, packing=packing)
+    model.prepare(p, grid, dt)
+    still = ParticleForcing(np.zeros((n, 3)), np.full(n, 1.0 / TAU), np.tile([0.0, 0.0, -G * (1 - RHO_F / RHO_P)], (n, 1)))
+    xs, widths, peak, step = grid.cell_centres(0), [], 0.0, 0
+    for t in times:
+        while step * dt < t - 1e-9:
+            model.advance(p, grid, still, dt)     # theta of the step's start: the placement's own at step 0
+            peak, step = max(peak, model.theta.max()) if step else 0.0, step + 1
+        column = model.theta.sum(axis=(1, 2))
+        centre = (column * xs).sum() / column.sum()
+        widths.append(np.sqrt((column * (xs - centre) ** 2).sum() / column.sum()))
+    return widths, peak, p.n == n
+
+
+@pytest.mark.verification
+def test_implicit_packing_spreads_a_heap_as_a_porous_gravity_current():
+    """A heap of frictionless spheres spreads under its own weight. With the implicit packing the
+    parcels move at tau grad(sigma) / (rho_p theta), and sigma at depth is the weight above, so the
+    heap's height obeys h_t = k (h h_x)_x: the porous-medium gravity current, whose fixed-volume
+    similarity solution widens as t^(1/3) (Barenblatt; Huppert & Woods 1995). Measured from 80 to
+    320 s: exponent 0.331 (dt 0.2) and 0.336 (dt 0.1); later the 10 mm strip fills. The bound is
+    1/3 +- 10%. The limited stress only stops parcels, so the same heap does not spread at all
+    (width 0.59 mm at 20-120 s): a packed patch on a channel floor stayed a patch (NOTES.md)."""
+    (w_early, w_late), peak, kept = heap_widths("implicit")
+    exponent = np.log(w_late / w_early) / np.log(4.0)
+    print(f"implicit: width {w_early * 1e3:.2f} -> {w_late * 1e3:.2f} mm, exponent {exponent:.3f}")
+    assert exponent == pytest.approx(1.0 / 3.0, rel=0.1)
+    assert peak < 0.6 and kept
+    (w_early, w_late), _, _ = heap_widths("limited")
+    assert w_late == pytest.approx(w_early, rel=0.01)
 
 
 @pytest.mark.unit
@@ -122,6 +182,8 @@ def test_bad_mppic_parameters_are_named():
         make_collision_model("mppic", close_packing=0.9)
     with pytest.raises(CollisionModelError, match="mppic: seed must be an integer >= 0"):
         make_collision_model("mppic", seed=-1)
+    with pytest.raises(CollisionModelError, match='mppic: packing must be "limited" or "implicit", got .explicit.'):
+        make_collision_model("mppic", packing="explicit")
 
 
 def sheared_bed(dt, seed=2, model_seed=1):
@@ -314,7 +376,7 @@ def test_predicted_holds_are_the_holds_the_limiter_makes():
     assert held > 0.05 * p.n            # the limiter did hold parcels
 
 
-def bed_under_upflow(rigid_packing, superficial=0.2 * U_STOKES, steps=60, dt=0.1, seed=3):
+def bed_under_upflow(rigid_packing, superficial=0.2 * U_STOKES, steps=60, dt=0.1, seed=3, packing="limited"):
     """A bed of single spheres (solid fraction ~0.55 over the lower 1.5 mm of a closed 1 x 1 x 4 mm
     column of 4 x 4 x 16 cells, placed at random with ``seed``), clear fluid entering at the bottom
     at ``superficial`` (m/s) and leaving at the top, Stokes drag (<F> = 1), MPPIC, coupled both
@@ -331,7 +393,7 @@ def bed_under_upflow(rigid_packing, superficial=0.2 * U_STOKES, steps=60, dt=0.1
                       d=D, rho=RHO_P)
     fluid = FluidProblem(grid, FluidProperties(RHO_F, ETA), {"z-": Boundary("inflow", flow_rate=superficial * 1e-6),
                                                           "z+": Boundary("outflow")})
-    model = make_collision_model("mppic", Walls.box(grid), seed=1, rigid_packing=rigid_packing)
+    model = make_collision_model("mppic", Walls.box(grid), seed=1, rigid_packing=rigid_packing, packing=packing)
     problem = SettlingProblem(fluid, (0.0, 0.0, -G), make_drag_model("stokes"), model)
     model.prepare(parts, grid, dt)
     solver = SettlingSolver(problem, FluidSolver(fluid, method="direct"))

@@ -44,6 +44,21 @@ Per fluid step:
    the wall rule of the stress), an explicit diffusion of the excess alone with D = C h^2 / dt,
    C = 1/8 below the 3-D stability bound 1/6: it moves parcels only out of over-packed cells,
    down the excess, for any dt; velocities (and so the drag exchanged) are untouched.
+5b. With ``packing = "implicit"`` steps 2 and 6 give way to an implicit packing acceleration
+   (the scheme of OpenFOAM's implicit packing model, with the drag-limited mobility of these
+   parcels in place of its dt). The parcels are pushed over dt without packing, on copies;
+   theta* of where they arrive is relaxed by one backward-Euler step of
+   ``d theta / dt = div(D grad theta)``, ``D = mu sigma'(theta) / rho_p`` (m^2/s), with
+   mu = tau (1 - phi_1(dt / tau)) the displacement per unit force and mass over the step (tau for
+   parcels whose drag relaxes them within the step, dt / 2 without drag); the face velocity
+   ``u_c = -D d theta / dn / theta`` there, divided by mu, is each parcel's packing acceleration
+   a_c, added to the push of step 5. It is the explicit stress's diffusion with the step taken
+   implicitly: stable for any dt; at rest where the stress carries the weight,
+   ``grad sigma = theta (rho_p - rho_f) g``; and a packed patch spreads down its gradient
+   instead of only stopping the parcels that reach it. Being an acceleration, it enters the
+   drag the parcels exchange with the fluid (the simulation gives it to the coupling,
+   :meth:`MPPIC.packing_acceleration`): a bed that carries its weight passes none of it to the
+   fluid, with no parcel held.
 7. Wall bounces (as ``"none"``, in the pass of 3-6) and periodic wrapping.
 8. With ``rigid_packing`` below 1, the parcels of cells at or above it are a rigid skeleton: they
    end the step where they started, at rest, and feel the drag of a parcel at rest there (the
@@ -53,12 +68,14 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from numba import prange
 
 from dpm import kernels
-from dpm.collisions import CollisionModel, CollisionModelError
+from dpm.collisions import CollisionModel, CollisionModelError, ParticleForcing
 from dpm.particles import FLAG_HELD
-from dpm.walls import reflect_one
+from dpm.walls import reflect, reflect_one
 
 _JIT = dict(cache=True, error_model="numpy")
 _JIT_GRID = dict(cache=True, error_model="numpy", parallel=True, fastmath=True)
@@ -326,6 +343,87 @@ def predict_holds(x, v, rho, fu, fv, fw, origin, spacing, shape, periodic, uf, i
             held[p, c] = how == 2
 
 
+def packing_stress(theta, p_s, beta, theta_cp, eps):
+    """The Harris-Crighton stress sigma of :func:`cell_state` and d sigma / d theta (Pa), per cell,
+    with its floored denominator: eps (1 - theta) below close packing, eps (1 - theta_cp) at and above."""
+    gap, floor = theta_cp - theta, eps * (1.0 - np.minimum(theta, theta_cp))
+    den = np.maximum(gap, floor)
+    sigma = p_s * theta ** beta / den
+    dden = np.where(gap > floor, -1.0, np.where(theta < theta_cp, -eps, 0.0))    # d den / d theta
+    return sigma, sigma * (beta / np.maximum(theta, _SMALL) - dden / den)
+
+
+def implicit_packing_velocity(theta, sigma, slope, mobility, grid, dt):
+    """Step 5b of ``packing = "implicit"`` on the grid: theta after the step's motion (cells),
+    relaxed by one backward-Euler step of ``d theta / dt = div(D grad theta)``, and the packing
+    velocity on the faces, ``u_c = -D_face d theta_new / dn / theta_face`` (m/s), that carries the
+    parcels there (on a wall face, the first interior face's where it points away from the wall).
+    On a face D = m (sigma_hi - sigma_lo) / (theta_hi - theta_lo): the secant of the stress
+    ``sigma`` (Pa) between the two cells (``slope``, d sigma / d theta, where they are equal), so
+    that at rest the flux is the explicit force's stress difference exactly, times the particles'
+    mobility ``m`` = mu / rho_p (m^3 s / kg per cell) weighted by their theta; zero through a wall.
+    Conservative: the new theta sums to the old to round-off.
+
+    Returns
+    -------
+    theta_new : (nx, ny, nz)
+    faces : three (face shape + (1,)) arrays, m/s
+    """
+    shape = grid.shape
+    n = theta.size
+    index = np.arange(n).reshape(shape)
+    rows, cols, vals = [np.arange(n)], [np.arange(n)], [np.ones(n)]
+    coefficients = []
+    for a in range(3):
+        if shape[a] == 1 and not grid.periodic[a]:
+            coefficients.append(None)
+            continue
+        hi = np.roll(index, -1, axis=a)
+        up = [np.roll(f, -1, axis=a) for f in (theta, sigma, slope, mobility)]   # the cell i + 1 of face i + 1/2
+        jump = up[0] - theta
+        secant = np.where(np.abs(jump) > 1e-9, (up[1] - sigma) / np.where(np.abs(jump) > 1e-9, jump, 1.0),
+                          0.5 * (slope + up[2]))
+        weights = np.maximum(theta + up[0], _SMALL)
+        d_face = (theta * mobility + up[0] * up[3]) / weights * secant
+        if not grid.periodic[a]:       # the last cell's upper face is a wall
+            last = [slice(None)] * 3
+            last[a] = -1
+            d_face[tuple(last)] = 0.0
+        c = dt * d_face / grid.spacing[a] ** 2
+        coefficients.append(d_face)
+        lo, up, c = index.ravel(), hi.ravel(), c.ravel()
+        rows += [lo, up, lo, up]
+        cols += [lo, up, up, lo]
+        vals += [c, c, -c, -c]
+    matrix = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    theta_new = spla.spsolve(matrix, theta.ravel()).reshape(shape)
+    faces = []
+    for a in range(3):
+        face = np.zeros(kernels.face_shape(grid, a) + (1,))
+        if coefficients[a] is not None:
+            up = np.roll(theta_new, -1, axis=a)
+            mean = np.maximum(0.5 * (theta_new + up), _SMALL)
+            u = -coefficients[a] * (up - theta_new) / (grid.spacing[a] * mean)     # on face i + 1/2
+            inner = [slice(None)] * 3
+            inner[a] = slice(1, shape[a] + 1)
+            face[tuple(inner) + (0,)] = u
+            if grid.periodic[a]:       # face 0 is face n
+                first, last = [slice(None)] * 3, [slice(None)] * 3
+                first[a], last[a] = 0, shape[a]
+                face[tuple(first) + (0,)] = face[tuple(last) + (0,)]
+            else:    # a wall face takes the first interior face's value where it points away from the wall,
+                # as the limited force does (packing_force_on_faces): the parcels between the wall and the
+                # first cell centre are then carried like those above them, not left to sink onto the wall
+                ends = [[slice(None)] * 3 for _ in range(4)]
+                for e, f in zip(ends, (0, 1, shape[a], shape[a] - 1)):
+                    e[a] = f
+                lower, first, upper, second = (tuple(e) + (0,) for e in ends)
+                face[lower] = np.maximum(face[first], 0.0) if shape[a] > 1 else 0.0
+                face[upper] = np.minimum(face[second], 0.0) if shape[a] > 1 else 0.0
+        faces.append(face)
+    return theta_new, faces
+
+
 class MPPIC(CollisionModel):
     """MP-PIC collisions through the grid (see the module docstring).
 
@@ -361,6 +459,10 @@ class MPPIC(CollisionModel):
         through its contacts. Below it the parcels' packing forces reach the fluid through the drag;
         in a bed near close packing they (up to 40 g') drove the fluid around a channel bed and a
         bed under upflow (NOTES.md, session 12).
+    packing : {"limited", "implicit"}
+        How the packing stress acts (module docstring): ``"limited"`` (default), the explicit force
+        of step 2 with its limiter and the projection of step 6; ``"implicit"``, the backward-Euler
+        packing velocity of step 5b in their place, which also spreads a packed patch.
     """
 
     name = "mppic"
@@ -368,7 +470,7 @@ class MPPIC(CollisionModel):
 
     def __init__(self, walls=None, packing_pressure=1.0, packing_exponent=3.0, close_packing=0.6,
                  stress_floor=1e-7, restitution=0.9, isotropy=True, packing_restitution=0.0, wall_restitution=0.0,
-                 seed=0, rigid_packing=1.0):
+                 seed=0, rigid_packing=1.0, packing="limited"):
         super().__init__(walls, wall_restitution)
         checks = (("packing_pressure", packing_pressure, packing_pressure > 0, "> 0 Pa"),
                   ("packing_exponent", packing_exponent, 2 <= packing_exponent <= 5, "in [2, 5]"),
@@ -377,7 +479,8 @@ class MPPIC(CollisionModel):
                   ("restitution", restitution, 0 <= restitution <= 1, "in [0, 1]"),
                   ("packing_restitution", packing_restitution, 0 <= packing_restitution <= 1, "in [0, 1]"),
                   ("seed", seed, isinstance(seed, (int, np.integer)) and seed >= 0, "an integer >= 0"),
-                  ("rigid_packing", rigid_packing, 0.3 < rigid_packing <= 1, "in (0.3, 1]"))
+                  ("rigid_packing", rigid_packing, 0.3 < rigid_packing <= 1, "in (0.3, 1]"),
+                  ("packing", packing, packing in ("limited", "implicit"), '"limited" or "implicit"'))
         for name, value, ok, valid in checks:
             if not ok:
                 raise CollisionModelError(f"mppic: {name} must be {valid}, got {value!r}")
@@ -385,10 +488,12 @@ class MPPIC(CollisionModel):
         self.close_packing, self.stress_floor = float(close_packing), float(stress_floor)
         self.a_coef = 8.0 * np.sqrt(2.0) / (5.0 * np.pi) * 0.25 * (3.0 - restitution) * (1.0 + restitution)
         self.isotropy, self.packing_restitution, self.seed = bool(isotropy), float(packing_restitution), int(seed)
-        self.rigid_packing = float(rigid_packing)
+        self.rigid_packing, self.implicit = float(rigid_packing), packing == "implicit"
         self.step = 0
         #: parcel-steps at which the packing force was limited
         self.limited = np.zeros(1, np.int64)
+        #: (step, a_c) of :meth:`packing_acceleration` (``packing = "implicit"``)
+        self._acceleration = None
         #: theta of every cell in the last step (a view of a work array: valid until the next step)
         self.theta = None
         self._work_key, self._work = None, None
@@ -407,9 +512,11 @@ class MPPIC(CollisionModel):
     def predict_held(self, particles, grid, forcing, dt: float) -> np.ndarray:
         """(n, 3) bool: the components the packing limiter would hold this step under ``forcing``
         (the last step's fluid, before the fluid solve; :func:`predict_holds`)."""
-        held = np.empty((particles.n, 3), np.bool_)
+        held = np.zeros((particles.n, 3), np.bool_)
         with kernels.threads_for(particles.n):
             b, state, faces = self._packing_fields(particles, grid)
+            if self.implicit:     # no limiter: only the rigid skeleton is held
+                return held | self._rigid(particles.x, grid, state[..., 0])[:, None]
             predict_holds(particles.x, particles.v, particles.rho, *faces, *grid.as_arrays(), forcing.uf,
                           forcing.inv_tau, forcing.accel, dt, self.packing_restitution, held)
         held |= self._rigid(particles.x, grid, state[..., 0])[:, None]
@@ -432,6 +539,8 @@ class MPPIC(CollisionModel):
         state, stress = b["state"], b["stress"]
         over_packed = cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent,
                                  self.close_packing, self.stress_floor, state, stress)
+        if self.implicit:     # no explicit force: zero faces (step 5b acts after the push)
+            return b, state, b["zero_faces"]
         # the projection only where some cell is over-packed (its interpolation costs as much as the force's)
         faces = b["faces"][2 if over_packed else 1]
         packing_force_on_faces(stress, state, grid.as_arrays()[1], grid.as_arrays()[3], *faces)
@@ -441,6 +550,11 @@ class MPPIC(CollisionModel):
         n = particles.n
         x = particles.x
         origin, spacing, shape, periodic = grid.as_arrays()
+        if self.implicit:
+            if self._acceleration is None or self._acceleration[0] != self.step or len(self._acceleration[1]) != n:
+                self.packing_acceleration(particles, grid, forcing, dt)
+            full, felt = self._acceleration[1:]
+            forcing = ParticleForcing(forcing.uf, forcing.inv_tau, forcing.accel + full)
         b, state, faces = self._packing_fields(particles, grid)
         self.theta = state[..., 0]
         rigid = self._rigid(x, grid, self.theta)
@@ -451,6 +565,8 @@ class MPPIC(CollisionModel):
                        self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution,
                        self.walls.packed, self._near_wall(grid, particles), self.wall_restitution, self.limited,
                        drag, particles.flags)
+        if self.implicit:    # the drag exchanged is that of the felt packing acceleration (packing_acceleration)
+            drag += b["q"][:, 1:2] * (full - felt)
         if rigid.any():      # the skeleton stays where it is, at rest, and feels the drag of a parcel at rest
             x[rigid], particles.v[rigid] = start, 0.0
             particles.flags[rigid] |= _HELD_BITS
@@ -458,6 +574,45 @@ class MPPIC(CollisionModel):
         self.step += 1
         particles.wrap_periodic(grid)      # the rest of finish_step: the walls were done in the pass
         return drag
+
+    def packing_acceleration(self, particles, grid, forcing, dt: float):
+        """Step 5b (``packing = "implicit"``; None otherwise): the packing acceleration a_c of every
+        parcel (n, 3), m/s^2, under ``forcing``. The parcels are pushed over dt without it (on
+        copies, walls and periodic wrapping included); theta* of where they arrive is relaxed
+        implicitly with the drag-limited diffusivity D = mu sigma'(theta) / rho_p; and a_c = u_c / mu
+        makes the push carry each parcel at the packing velocity u_c there. Kept for this step's
+        :meth:`advance`; the simulation gives it to the fluid coupling as well."""
+        if not self.implicit:
+            return None
+        x, v = particles.x.copy(), particles.v.copy()
+        volume = np.pi / 6.0 * particles.d ** 3 * particles.weight
+        mass = particles.rho * volume
+        with kernels.threads_for(particles.n):
+            kernels.push(x, v, forcing.uf, forcing.inv_tau, forcing.accel, mass, dt, True, np.empty_like(x))
+            reflect(self.walls.packed, x, v, 0.5 * particles.d, self.wall_restitution)
+            kernels.wrap_periodic(x, *grid.as_arrays())
+            r = dt * forcing.inv_tau
+            # mu = tau (1 - phi_1(dt / tau)), the displacement per unit force and mass over the step: tau
+            # where drag relaxes the parcel within the step, dt / 2 (ballistic) without drag
+            mobility = np.where(r > 1e-12, (1.0 + np.expm1(-r) / np.maximum(r, 1e-300))
+                                / np.maximum(forcing.inv_tau, 1e-300), 0.5 * dt)
+            cells = np.zeros(grid.shape + (3,))
+            kernels.DepositionPlan(grid, x).scatter(grid, cells, np.stack([volume, mass, mass * mobility], 1))
+            theta = cells[..., 0] / grid.cell_volume
+            filled = cells[..., 1] > 0.0
+            # mu / rho_p of the cell's parcels, mass-weighted
+            cell_mobility = np.where(filled, cells[..., 2] * cells[..., 0] / np.where(filled, cells[..., 1], 1.0) ** 2,
+                                     0.0)
+            sigma, slope = packing_stress(theta, self.packing_pressure, self.packing_exponent, self.close_packing,
+                                          self.stress_floor)
+            _, faces = implicit_packing_velocity(theta, sigma, slope, cell_mobility, grid, dt)
+            u_c = kernels.interpolate_mac(grid, *(f[..., 0] for f in faces), x)
+        full = u_c / mobility[:, None]
+        # what the fluid feels: at most the support that cancels the parcel's other accelerations (its
+        # weight and the pressure-gradient force); the rest relaxes over-packing and goes to no fluid
+        felt = np.clip(full, np.minimum(-forcing.accel, 0.0), np.maximum(-forcing.accel, 0.0))
+        self._acceleration = (self.step, full, felt)
+        return felt, full - felt
 
     def _near_wall(self, grid, particles) -> np.ndarray:
         """:meth:`dpm.walls.Walls.near_cells` for the largest parcel radius, kept while the grid
@@ -476,7 +631,8 @@ class MPPIC(CollisionModel):
             self._work = {"q": np.empty((n, 6)), "moments": np.zeros(grid.shape + (6,)),
                           "state": np.empty(grid.shape + (5,)), "stress": np.empty(grid.shape + (2,)),
                           "faces": {k: tuple(np.empty(kernels.face_shape(grid, a) + (k,)) for a in range(3))
-                                    for k in (1, 2)}}
+                                    for k in (1, 2)},
+                          "zero_faces": tuple(np.zeros(kernels.face_shape(grid, a) + (1,)) for a in range(3))}
         return self._work
 
 
