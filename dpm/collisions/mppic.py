@@ -494,6 +494,8 @@ class MPPIC(CollisionModel):
         self.limited = np.zeros(1, np.int64)
         #: (step, a_c) of :meth:`packing_acceleration` (``packing = "implicit"``)
         self._acceleration = None
+        #: (key, fields) of :meth:`_packing_fields` for the step
+        self._fields = None
         #: theta of every cell in the last step (a view of a work array: valid until the next step)
         self.theta = None
         self._work_key, self._work = None, None
@@ -514,12 +516,11 @@ class MPPIC(CollisionModel):
         (the last step's fluid, before the fluid solve; :func:`predict_holds`)."""
         held = np.zeros((particles.n, 3), np.bool_)
         with kernels.threads_for(particles.n):
-            b, state, faces = self._packing_fields(particles, grid)
-            if self.implicit:     # no limiter: only the rigid skeleton is held
-                return held | self._rigid(particles.x, grid, state[..., 0])[:, None]
-            predict_holds(particles.x, particles.v, particles.rho, *faces, *grid.as_arrays(), forcing.uf,
-                          forcing.inv_tau, forcing.accel, dt, self.packing_restitution, held)
-        held |= self._rigid(particles.x, grid, state[..., 0])[:, None]
+            b, state, faces, rigid = self._packing_fields(particles, grid)
+            if not self.implicit:     # no limiter there: only the rigid skeleton is held
+                predict_holds(particles.x, particles.v, particles.rho, *faces, *grid.as_arrays(), forcing.uf,
+                              forcing.inv_tau, forcing.accel, dt, self.packing_restitution, held)
+        held |= rigid[:, None]
         return held
 
     def _rigid(self, x, grid, theta) -> np.ndarray:
@@ -531,7 +532,13 @@ class MPPIC(CollisionModel):
         return theta[cell[:, 0], cell[:, 1], cell[:, 2]] >= self.rigid_packing
 
     def _packing_fields(self, particles, grid):
-        """Steps 1-2 (module docstring): the step's work arrays, the cell state and the face fields."""
+        """Steps 1-2 (module docstring): the step's work arrays, the cell state, the face fields and
+        the rigid mask. Made once a step: :meth:`predict_held` and :meth:`advance` see the same
+        parcels (the fluid solve between them moves none; a reorder, injection or removal changes
+        the particles' epoch)."""
+        key = (self.step, particles.epoch, particles.n, grid.shape)
+        if self._fields is not None and self._fields[0] == key:
+            return self._fields[1]
         b = self._buffers(particles.n, grid)
         plan = kernels.DepositionPlan(grid, particles.x)
         parcel_moments(particles.v, particles.d, particles.rho, particles.weight, b["q"])
@@ -539,12 +546,13 @@ class MPPIC(CollisionModel):
         state, stress = b["state"], b["stress"]
         over_packed = cell_state(b["moments"], grid.cell_volume, self.packing_pressure, self.packing_exponent,
                                  self.close_packing, self.stress_floor, state, stress)
-        if self.implicit:     # no explicit force: zero faces (step 5b acts after the push)
-            return b, state, b["zero_faces"]
-        # the projection only where some cell is over-packed (its interpolation costs as much as the force's)
-        faces = b["faces"][2 if over_packed else 1]
-        packing_force_on_faces(stress, state, grid.as_arrays()[1], grid.as_arrays()[3], *faces)
-        return b, state, faces
+        if self.implicit:     # no explicit force: zero faces (step 5b acts in the push)
+            faces = b["zero_faces"]
+        else:    # the projection only where some cell is over-packed (its interpolation costs as much as the force's)
+            faces = b["faces"][2 if over_packed else 1]
+            packing_force_on_faces(stress, state, grid.as_arrays()[1], grid.as_arrays()[3], *faces)
+        self._fields = (key, (b, state, faces, self._rigid(particles.x, grid, state[..., 0])))
+        return self._fields[1]
 
     def _advance(self, particles, grid, forcing, dt):
         n = particles.n
@@ -555,9 +563,8 @@ class MPPIC(CollisionModel):
                 self.packing_acceleration(particles, grid, forcing, dt)
             full, felt = self._acceleration[1:]
             forcing = ParticleForcing(forcing.uf, forcing.inv_tau, forcing.accel + full)
-        b, state, faces = self._packing_fields(particles, grid)
+        b, state, faces, rigid = self._packing_fields(particles, grid)
         self.theta = state[..., 0]
-        rigid = self._rigid(x, grid, self.theta)
         start = x[rigid]
         drag = np.empty((n, 3))
         update_parcels(x, particles.v, particles.d, particles.rho, particles.ids, b["q"], state, *faces, origin,
