@@ -50,6 +50,8 @@ VARIANTS = {
     "implicit": {("collisions", "parameters", "packing"): "implicit"},
     "implicit, no rigid": {("collisions", "parameters", "packing"): "implicit",
                            ("collisions", "parameters", "rigid_packing"): 1.0},
+    "implicit, no rigid, dt 0.05": {("collisions", "parameters", "packing"): "implicit",
+                                    ("collisions", "parameters", "rigid_packing"): 1.0, ("time", "dt"): 0.05},
     "implicit, no rigid, dt 0.4": {("collisions", "parameters", "packing"): "implicit",
                                    ("collisions", "parameters", "rigid_packing"): 1.0, ("time", "dt"): 0.4},
     "implicit, no rigid, weight 1": {("collisions", "parameters", "packing"): "implicit",
