@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import prange
@@ -353,6 +354,27 @@ def packing_stress(theta, p_s, beta, theta_cp, eps):
     return sigma, sigma * (beta / np.maximum(theta, _SMALL) - dden / den)
 
 
+#: the largest n kd^2 (cells x half-bandwidth^2) solved as a band; beyond it (a long periodic axis wraps
+#: the band round, a wide cross-section makes it broad) the sparse LU is cheaper
+_BAND_WORK = 3e8
+
+
+def _solve_spd(rows, cols, vals, rhs):
+    """Solve the symmetric positive definite system given as COO triplets (duplicates summed):
+    by banded Cholesky (LAPACK pbsv) if its band is narrow, as on a channel of 2000 x 4 x 10
+    cells (half-bandwidth 40: ~20x faster than SuperLU's 1.2 s there), else by sparse LU."""
+    n = rhs.size
+    keep = vals != 0.0        # the wrap-round entries of a wall axis, and the faces of empty cells, are zero
+    rows, cols, vals = rows[keep], cols[keep], vals[keep]
+    kd = int(np.abs(rows - cols).max()) if rows.size else 0
+    if n * kd * kd <= _BAND_WORK:
+        upper = cols >= rows
+        band = np.zeros((kd + 1, n))
+        np.add.at(band, (kd + rows[upper] - cols[upper], cols[upper]), vals[upper])
+        return sla.solveh_banded(band, rhs, check_finite=False)
+    return spla.spsolve(sp.csc_matrix((vals, (rows, cols)), shape=(n, n)), rhs)
+
+
 def implicit_packing_velocity(theta, sigma, slope, mobility, grid, dt):
     """Step 5b of ``packing = "implicit"`` on the grid: theta after the step's motion (cells),
     relaxed by one backward-Euler step of ``d theta / dt = div(D grad theta)``, and the packing
@@ -395,8 +417,8 @@ def implicit_packing_velocity(theta, sigma, slope, mobility, grid, dt):
         rows += [lo, up, lo, up]
         cols += [lo, up, up, lo]
         vals += [c, c, -c, -c]
-    matrix = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-    theta_new = spla.spsolve(matrix, theta.ravel()).reshape(shape)
+    theta_new = _solve_spd(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), theta.ravel())
+    theta_new = theta_new.reshape(shape)
     faces = []
     for a in range(3):
         face = np.zeros(kernels.face_shape(grid, a) + (1,))
