@@ -12,11 +12,12 @@ Each variant runs the section from its random suspension (phi 0.05, 5 mm high) t
   (phi H = 0.25 mm, half a cell) in the bottom layer at a uniform theta.
 - h0: the settled-bed height of the seed (where eps_bar = 0.5, dpm.diagnostics), mean over x.
 
-Variants: ``flow`` (the shipped section: Q = 100 cm3/h by its clear-duct pressure gradient,
-parcel weight 10, dt 0.1 s, rigid_packing 0.55), ``no flow`` (no pressure gradient), ``weight 1``
+Variants: ``flow`` (session 13's section: Q = 100 cm3/h by its clear-duct pressure gradient,
+parcel weight 10, dt 0.1 s, the limited packing stress, rigid_packing 0.55), ``no flow`` (no pressure gradient), ``weight 1``
 (ten times the parcels, a third of the parcel noise), ``no rigid`` (rigid_packing off), ``dt 0.4``
 (four times the step), and ``implicit`` (MPPIC's implicit packing, dpm.collisions.mppic step
-5b) with and without the rigid skeleton and with weight 1. Writes bed_under_flow.md and .csv next
+5b) with and without the rigid skeleton, at dt 0.05 and 0.4 and with weight 1; ``implicit, no
+rigid`` is the section as shipped since session 14. Writes bed_under_flow.md and .csv next
 to this file (the variants run replace their rows, the others are kept); timings are wall times
 on a shared machine.
 """
@@ -41,22 +42,22 @@ from bench_scenes import machine  # noqa: E402
 
 LEVELS = 5      # z-levels reported
 
+PACKING, RIGID = ("collisions", "parameters", "packing"), ("collisions", "parameters", "rigid_packing")
+#: session 13's section: the limited stress with a rigid skeleton at random loose packing
+LIMITED = {PACKING: "limited", RIGID: 0.55}
+#: the implicit packing without a skeleton, as the channel scenes ship since session 14
+IMPLICIT = {PACKING: "implicit", RIGID: 1.0}
 VARIANTS = {
-    "flow": {},
-    "no flow": {("physics", "mean_pressure_gradient"): [0.0, 0.0, 0.0]},
-    "weight 1": {("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
-    "no rigid": {("collisions", "parameters", "rigid_packing"): 1.0},
-    "dt 0.4": {("time", "dt"): 0.4},
-    "implicit": {("collisions", "parameters", "packing"): "implicit"},
-    "implicit, no rigid": {("collisions", "parameters", "packing"): "implicit",
-                           ("collisions", "parameters", "rigid_packing"): 1.0},
-    "implicit, no rigid, dt 0.05": {("collisions", "parameters", "packing"): "implicit",
-                                    ("collisions", "parameters", "rigid_packing"): 1.0, ("time", "dt"): 0.05},
-    "implicit, no rigid, dt 0.4": {("collisions", "parameters", "packing"): "implicit",
-                                   ("collisions", "parameters", "rigid_packing"): 1.0, ("time", "dt"): 0.4},
-    "implicit, no rigid, weight 1": {("collisions", "parameters", "packing"): "implicit",
-                                     ("collisions", "parameters", "rigid_packing"): 1.0,
-                                     ("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
+    "flow": LIMITED,
+    "no flow": {**LIMITED, ("physics", "mean_pressure_gradient"): [0.0, 0.0, 0.0]},
+    "weight 1": {**LIMITED, ("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
+    "no rigid": {**LIMITED, RIGID: 1.0},
+    "dt 0.4": {**LIMITED, ("time", "dt"): 0.4},
+    "implicit": {**IMPLICIT, RIGID: 0.55},
+    "implicit, no rigid": IMPLICIT,
+    "implicit, no rigid, dt 0.05": {**IMPLICIT, ("time", "dt"): 0.05},
+    "implicit, no rigid, dt 0.4": {**IMPLICIT, ("time", "dt"): 0.4},
+    "implicit, no rigid, weight 1": {**IMPLICIT, ("particles", "count"): 30640, ("particles", "parcel_weight"): 1.0},
 }
 
 
