@@ -52,13 +52,15 @@ Per fluid step:
    mu = tau (1 - phi_1(dt / tau)) the displacement per unit force and mass over the step (tau for
    parcels whose drag relaxes them within the step, dt / 2 without drag); the face velocity
    ``u_c = -D d theta / dn / theta`` there, divided by mu, is each parcel's packing acceleration
-   a_c, added to the push of step 5. It is the explicit stress's diffusion with the step taken
-   implicitly: stable for any dt; at rest where the stress carries the weight,
-   ``grad sigma = theta (rho_p - rho_f) g``; and a packed patch spreads down its gradient
-   instead of only stopping the parcels that reach it. Being an acceleration, it enters the
-   drag the parcels exchange with the fluid (the simulation gives it to the coupling,
-   :meth:`MPPIC.packing_acceleration`): a bed that carries its weight passes none of it to the
-   fluid, with no parcel held.
+   a_c. Up to what cancels the parcel's other accelerations (weight, pressure-gradient force) it
+   is a force, added to the push of step 5 and felt by the fluid through the drag (the
+   simulation gives it to the coupling, :meth:`MPPIC.packing_acceleration`): a bed that carries
+   its weight passes none of it to the fluid, with no parcel held. The rest relaxes over-packing
+   and moves positions only, by (a_c - felt) mu dt, as the projection of step 6 does (as a
+   velocity it gave single steps of the section's forming bed a mean upward velocity of up to
+   +33 um/s). It is the explicit stress's diffusion with the step taken implicitly: stable for
+   any dt; at rest where the stress carries the weight, ``grad sigma = theta (rho_p - rho_f) g``;
+   and a packed patch spreads down its gradient instead of only stopping the parcels that reach it.
 7. Wall bounces (as ``"none"``, in the pass of 3-6) and periodic wrapping.
 8. With ``rigid_packing`` below 1, the parcels of cells at or above it are a rigid skeleton: they
    end the step where they started, at rest, and feel the drag of a parcel at rest there (the
@@ -514,7 +516,7 @@ class MPPIC(CollisionModel):
         self.step = 0
         #: parcel-steps at which the packing force was limited
         self.limited = np.zeros(1, np.int64)
-        #: (step, a_c) of :meth:`packing_acceleration` (``packing = "implicit"``)
+        #: (step, felt a_c, shift) of :meth:`packing_acceleration` (``packing = "implicit"``)
         self._acceleration = None
         #: (key, fields) of :meth:`_packing_fields` for the step
         self._fields = None
@@ -583,8 +585,8 @@ class MPPIC(CollisionModel):
         if self.implicit:
             if self._acceleration is None or self._acceleration[0] != self.step or len(self._acceleration[1]) != n:
                 self.packing_acceleration(particles, grid, forcing, dt)
-            full, felt = self._acceleration[1:]
-            forcing = ParticleForcing(forcing.uf, forcing.inv_tau, forcing.accel + full)
+            felt, shift = self._acceleration[1:]
+            forcing = ParticleForcing(forcing.uf, forcing.inv_tau, forcing.accel + felt)
         b, state, faces, rigid = self._packing_fields(particles, grid)
         self.theta = state[..., 0]
         start = x[rigid]
@@ -594,8 +596,9 @@ class MPPIC(CollisionModel):
                        self.a_coef, dt, self.isotropy, self.seed, self.step, self.packing_restitution,
                        self.walls.packed, self._near_wall(grid, particles), self.wall_restitution, self.limited,
                        drag, particles.flags)
-        if self.implicit:    # the drag exchanged is that of the felt packing acceleration (packing_acceleration)
-            drag += b["q"][:, 1:2] * (full - felt)
+        if self.implicit:    # the rest of the packing displacement moves positions only, as the projection does
+            x += shift
+            reflect(self.walls.packed, x, particles.v, 0.5 * particles.d, self.wall_restitution)
         if rigid.any():      # the skeleton stays where it is, at rest, and feels the drag of a parcel at rest
             x[rigid], particles.v[rigid] = start, 0.0
             particles.flags[rigid] |= _HELD_BITS
@@ -609,8 +612,11 @@ class MPPIC(CollisionModel):
         parcel (n, 3), m/s^2, under ``forcing``. The parcels are pushed over dt without it (on
         copies, walls and periodic wrapping included); theta* of where they arrive is relaxed
         implicitly with the drag-limited diffusivity D = mu sigma'(theta) / rho_p; and a_c = u_c / mu
-        makes the push carry each parcel at the packing velocity u_c there. Kept for this step's
-        :meth:`advance`; the simulation gives it to the fluid coupling as well."""
+        would carry each parcel at the packing velocity u_c there. Returns (felt, shift), (n, 3)
+        each: the part of a_c that the push applies as a force and the fluid feels, at most what
+        cancels the parcel's other accelerations, and the rest, which :meth:`advance` applies as a
+        displacement (module docstring, 5b). Kept for this step's :meth:`advance`; the simulation
+        gives both to the fluid coupling (the force and the volume flux)."""
         if not self.implicit:
             return None
         x, v = particles.x.copy(), particles.v.copy()
@@ -640,7 +646,8 @@ class MPPIC(CollisionModel):
         # what the fluid feels: at most the support that cancels the parcel's other accelerations (its
         # weight and the pressure-gradient force); the rest relaxes over-packing and goes to no fluid
         felt = np.clip(full, np.minimum(-forcing.accel, 0.0), np.maximum(-forcing.accel, 0.0))
-        self._acceleration = (self.step, full, felt)
+        # the rest, the displacement (full - felt) mu dt, moves the parcels without a velocity
+        self._acceleration = (self.step, felt, (full - felt) * (mobility * dt)[:, None])
         return felt, full - felt
 
     def _near_wall(self, grid, particles) -> np.ndarray:
