@@ -83,7 +83,9 @@ def test_resume_from_checkpoint_gives_the_same_answer(tmp_path, method):
     ("dem_hertz", "impact_velocity = 0.05\nmultirate = true\nsleep = true\nsleep_steps = 2\nsleep_speed = 2e-3\n",
      ("sleep_asleep", "spring", "wall_spring", "sleep_quiet", "sleep_rest", "sleep_wall", "sleep_pair_keys",
       "sleep_pair_springs", "multirate_stats")),
-    ("mppic", "", ("step",))])
+    ("mppic", "", ("step",)),
+    # the implicit packing's acceleration is made afresh each step before the fluid solve
+    ("mppic", 'packing = "implicit"\n', ("step",))])
 def test_collision_model_resumes_bit_identically(tmp_path, model, parameters, state):
     # 200 spheres packed at ~1.1 d fall onto the floor: with DEM, sliding contacts with tangential
     # springs (and the Verlet list they live in) exist when the run is split at step 10 (multi-rate:
