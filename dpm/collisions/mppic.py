@@ -486,7 +486,7 @@ class MPPIC(CollisionModel):
     packing : {"limited", "implicit"}
         How the packing stress acts (module docstring): ``"limited"`` (default), the explicit force
         of step 2 with its limiter and the projection of step 6; ``"implicit"``, the backward-Euler
-        packing velocity of step 5b in their place, which also spreads a packed patch.
+        packing acceleration of step 5b in their place, which also spreads a packed patch.
     """
 
     name = "mppic"
@@ -541,7 +541,7 @@ class MPPIC(CollisionModel):
         held = np.zeros((particles.n, 3), np.bool_)
         with kernels.threads_for(particles.n):
             b, state, faces, rigid = self._packing_fields(particles, grid)
-            if not self.implicit:     # no limiter there: only the rigid skeleton is held
+            if not self.implicit:     # the implicit packing has no limiter: only its rigid skeleton is held
                 predict_holds(particles.x, particles.v, particles.rho, *faces, *grid.as_arrays(), forcing.uf,
                               forcing.inv_tau, forcing.accel, dt, self.packing_restitution, held)
         held |= rigid[:, None]
