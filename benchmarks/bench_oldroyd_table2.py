@@ -1,6 +1,6 @@
 """The Table 2 campaign (issue 18, part 2): <F>(phi, Wi) = (K/K_N of small cells) x <F>_N.
 
-Reads the records of the sweeps fem_dns/cases/oldroyd_table2_{,h03_,h022_}phi{020,012,004}.toml,
+Reads the records of the sweeps fem_dns/cases/oldroyd_table2_{,h03_,h022_,h016_}phi{020,012,004}.toml,
 run by benchmarks/run_oldroyd_table2.sh into benchmarks/oldroyd_table2/<study>/ (one JSON per
 case: the Newtonian case and Oldroyd-B Wi = 0.5, 1, 2, 3, 4, beta = 0.5, per random periodic
 configuration of ns = 4 spheres), and the project's Newtonian nc = 5 <F>_N of the seed's box
@@ -15,8 +15,14 @@ configuration of ns = 4 spheres), and the project's Newtonian nc = 5 <F>_N of th
   s_r) and std_err = F sqrt((s_r / r)^2 + (s_N / <F>_N)^2); nc is the ratio's;
 - benchmarks/oldroyd_table2_corrected.csv: the same with the mesh correction c applied,
   F_c = c F, std_err_c = F_c sqrt((std_err / F)^2 + (u_c / c)^2) (below);
+- benchmarks/oldroyd_table2_fit.json: the fit record of seed Eq. 15 (and the richer forms) on
+  the corrected table, as ``drag-closure fit --out`` writes it;
+- benchmarks/oldroyd_table2_closure.json / .csv: that Eq. 15 fit exported as ``drag-closure
+  export`` does (:func:`closure.export.export`), its provenance marking it provisional;
+- benchmarks/oldroyd_table2_fig5.png: the seed's Fig. 5 redrawn from this table, the seed's
+  Table 2 beside it (:func:`plot_fig5`);
 - the tables of benchmarks/oldroyd_table2.md between ``<!-- table2 NAME -->`` and
-  ``<!-- /table2 NAME -->``, NAME = configurations, ratios, mesh, comparison, cost.
+  ``<!-- /table2 NAME -->``, NAME = configurations, ratios, mesh, seed spread, comparison, cost, fit.
 
 Mesh correction, per phi and Wi, from seed 1 run on every mesh: c = r1(finest) / r1(h 0.4), with
 r1 = K/K_N of seed 1 and "finest" the finest mesh that reached that Wi. The meshes are not in
@@ -45,7 +51,12 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 from bench_oldroyd_boxsize import (COLUMNS as BOXSIZE_COLUMNS, _fmt, by_seed,  # noqa: E402
                                    configuration_table, configurations, replace_section, rows_of)
-from closure.table import read_drag_table  # noqa: E402
+from closure.export import export  # noqa: E402
+from closure.laws import LAWS  # noqa: E402
+from closure.plot import _errorbar, _save, plt  # noqa: E402  (matplotlib on Agg)
+from closure.study import fit_study, study_as_dict  # noqa: E402
+from closure.table import read_drag_table, seed_fit_table  # noqa: E402
+from vesuspend.provenance import atomic_write_json, provenance  # noqa: E402
 from fem_dns.records import standard_error  # noqa: E402
 
 RECORDS = HERE / "oldroyd_table2"
@@ -53,7 +64,7 @@ WIS = (0.5, 1.0, 2.0, 3.0, 4.0)
 #: phi and the tag of its record folders
 PHIS = ((0.04, "phi004"), (0.12, "phi012"), (0.2, "phi020"))
 #: meshes (h_sphere) and the prefix of their record folders; the first is the table's mesh
-MESHES = ((0.4, ""), (0.3, "h03_"), (0.22, "h022_"))
+MESHES = ((0.4, ""), (0.3, "h03_"), (0.22, "h022_"), (0.16, "h016_"))
 BOXSIZE = HERE / "oldroyd_boxsize"
 NEWTONIAN = HERE / "dns_random_arrays_table.csv"
 SEED_TABLE2 = HERE.parent / "vesuspend" / "data" / "seed_table2_oldroydb.csv"
@@ -243,6 +254,122 @@ def cost_section(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+#: The seed's published fit of Eq. 15 to its 150 runs (seed section 4): k1, k2, R^2, RMSE, mean error.
+SEED_FIT = {"k1": 63.03, "k2": 1.459, "r2": 0.9822, "rmse": 0.1797, "mean_rel_error": 0.057}
+FIT_LAW, RICHER = "seed_eq15", ("seed_eq15_cross", "seed_eq15_wi_exponent")
+FIT_RECORD = HERE / "oldroyd_table2_fit.json"
+CLOSURE_JSON, CLOSURE_CSV = HERE / "oldroyd_table2_closure.json", HERE / "oldroyd_table2_closure.csv"
+FIG5 = HERE / "oldroyd_table2_fig5.png"
+#: why the export is not dpm's closure (its provenance carries this)
+PROVISIONAL = ("provisional: seed Eq. 15 fitted (unweighted LM) to benchmarks/oldroyd_table2_corrected.csv, "
+               "nc 3 random ns-4 cells per phi (phi 0.04, 0.12, 0.2) x the nc-5 Newtonian <F>_N, mesh "
+               "correction from one configuration per phi and not mesh-converged: the Oldroyd-B rows are "
+               "biased low at Wi >= 2 (benchmarks/oldroyd_table2.md); not dpm's default closure")
+
+
+def fit_studies(tables: dict) -> dict:
+    """:func:`closure.study.fit_study` of seed Eq. 15 with the richer forms, per ``{name: DragTable}``."""
+    return {name: fit_study(table, FIT_LAW, richer=list(RICHER)) for name, table in tables.items()}
+
+
+def _coefficient(fit, name: str) -> str:
+    value, error = fit.coefficients.get(name), fit.std_errors.get(name)
+    if value is None:
+        return "-"
+    return f"{value:.4g}" + (f" +- {error:.2g}" if error is not None else "")
+
+
+def fit_section(studies: dict) -> str:
+    """The seed's published fit, then per table: Eq. 15 with the seed's coefficients, its LM fit
+    and the richer forms (k1, k2, k3 with standard errors, R^2, RMSE, mean and max relative error)."""
+    lines = ["| data | law | k1 | k2 | k3 | R^2 | RMSE | mean error | max error |", "|---" * 9 + "|",
+             f"| seed's 150 runs (published) | seed_eq15 | {SEED_FIT['k1']} | {SEED_FIT['k2']} | - | "
+             f"{SEED_FIT['r2']:.2%} | {SEED_FIT['rmse']} | {SEED_FIT['mean_rel_error']:.1%} | - |"]
+    for name, study in studies.items():
+        n = len(study["table"])
+        d = study["defaults"]
+        lines.append(f"| {name} ({n} points) | seed_eq15, seed's coefficients | {SEED_FIT['k1']} | {SEED_FIT['k2']} "
+                     f"| - | {d.r2:.2%} | {d.rmse:.4f} | {d.mean_rel_error:.2%} | {d.max_rel_error:.2%} |")
+        for label, fit in [("seed_eq15, LM fit", study["fit"])] + [(f.fit.law, f.fit) for f in study["richer"]]:
+            g = fit.goodness
+            lines.append(f"| {name} | {label} | {_coefficient(fit, 'k1')} | {_coefficient(fit, 'k2')} | "
+                         f"{_coefficient(fit, 'k3')} | {g.r2:.2%} | {g.rmse:.4f} | {g.mean_rel_error:.2%} | "
+                         f"{g.max_rel_error:.2%} |")
+    return "\n".join(lines)
+
+
+def write_fit_and_export(study: dict, table_path: Path) -> dict:
+    """The fit record (as ``drag-closure fit --out``) and the export of its Eq. 15 coefficients
+    (as ``drag-closure export --from-fit``, on the default grid phi 0.01-0.2 x Wi 0-4), with
+    :data:`PROVISIONAL` in both provenance records. Returns :func:`closure.export.export`'s summary."""
+    rel = str(table_path.relative_to(HERE.parent))
+    atomic_write_json(FIT_RECORD, {**study_as_dict(study), "provenance": provenance(
+        command="benchmarks/bench_oldroyd_table2.py (drag-closure fit)", tables=[rel], law=FIT_LAW,
+        richer=list(RICHER), weighted=False, solver="scipy.optimize.least_squares(method='lm')",
+        status=PROVISIONAL)})
+    return export(FIT_LAW, study["fit"].coefficients, np.linspace(0.01, 0.2, 20), np.linspace(0.0, 4.0, 9),
+                  CLOSURE_CSV, CLOSURE_JSON, beta=0.5, policy="error",
+                  extra_provenance={"command": "benchmarks/bench_oldroyd_table2.py (drag-closure export)",
+                                    "from_fit": str(FIT_RECORD.relative_to(HERE.parent)), "fitted_to": rel,
+                                    "status": PROVISIONAL})
+
+
+def plot_fig5(ours: dict, seed_table, fits: dict, path: Path) -> Path:
+    """The seed's Fig. 5 from this campaign, with the seed's Table 2 beside it: (a) <F>(Wi) per
+    phi, (b) <F>/F0(Wi) (F0 the single sphere, seed Eq. 14), (c) the inset of (b) at phi 0.2.
+
+    Parameters
+    ----------
+    ours : dict of str -> DragTable
+        This campaign's tables (e.g. h 0.4 and mesh-corrected), drawn filled (the first) and as
+        crosses (the rest); Wi 0 rows are the Newtonian <F>_N.
+    seed_table : DragTable
+        The seed's Tables 1-2 (open squares).
+    fits : dict of str -> (law, coefficients)
+        Curves at each phi of ``ours``: the first solid, the rest dashed.
+    path : path
+        PNG to write.
+    """
+    f0 = LAWS["single_sphere_oldroyd_b"]
+    levels = np.unique(np.round(np.concatenate([seed_table.phi] + [t.phi for t in ours.values()]), 6))
+    colours = dict(zip(levels, plt.cm.viridis(np.linspace(0.0, 0.9, levels.size))))
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    wi = np.linspace(0.0, 4.0, 200)
+    phi_inset = levels[-1]
+    for axis, normalise in zip(axes, (False, True, True)):
+        inset = axis is axes[2]
+        for level in ([phi_inset] if inset else levels):
+            colour = colours[level]
+            seed_rows = seed_table.select(np.isclose(seed_table.phi, level))
+            norm = f0(level, seed_rows.Wi) if normalise else 1.0
+            _errorbar(axis, seed_rows.Wi, seed_rows.F / norm, seed_rows.std_err / norm, marker="s", color=colour,
+                      markerfacecolor="white", label=(f"seed, phi {level:g}" if not normalise or inset else None))
+            for (name, table), marker in zip(ours.items(), ("o", "x", "+")):
+                rows = table.select(np.isclose(table.phi, level))
+                if not len(rows):
+                    continue
+                norm = f0(level, rows.Wi) if normalise else 1.0
+                _errorbar(axis, rows.Wi + 0.06, rows.F / norm, rows.std_err / norm, marker=marker, color=colour,
+                          label=(f"ours {name}, phi {level:g}" if inset or (not normalise and marker == "o") else None))
+                if marker != "o":
+                    continue
+                for (fit_name, (law, coefficients)), line in zip(fits.items(), ("-", "--", ":")):
+                    curve = LAWS[law](level, wi, **coefficients)
+                    axis.plot(wi, curve / (f0(level, wi) if normalise else 1.0), color=colour, linestyle=line,
+                              label=(fit_name if inset else None))
+    axes[0].set(xlabel="Wi", ylabel=r"$\langle F(\phi, Wi)\rangle$",
+                title="(a) seed (open squares), ours corrected (dots), h 0.4 (crosses)")
+    axes[1].set(xlabel="Wi", ylabel=r"$\langle F\rangle / F_0(Wi)$", title=r"(b) normalised by $F_0$ (seed Eq. 14)")
+    axes[2].set(xlabel="Wi", ylabel=r"$\langle F\rangle / F_0(Wi)$", title=rf"(c) inset of (b) at $\phi$ = {phi_inset:g}")
+    axes[0].legend(fontsize=6, ncol=2, loc="upper left")
+    axes[0].set_ylim(top=1.45 * np.nanmax(seed_table.F))
+    axes[2].legend(fontsize=7)
+    figure.suptitle("Curves: " + "; ".join(f"{'solid' if i == 0 else 'dashed' if i == 1 else 'dotted'} = {name}"
+                                          for i, name in enumerate(fits)), fontsize=9)
+    figure.tight_layout()
+    return _save(figure, path)
+
+
 def main() -> int:
     rows = all_rows()
     write_csv(HERE / "oldroyd_table2_configurations.csv", rows, COLUMNS,
@@ -268,6 +395,17 @@ def main() -> int:
                 "mesh": mesh_section(corrections), "seed spread": seed_spread_section(),
                 "comparison": comparison_section(table, corrected, read_drag_table(SEED_TABLE2)),
                 "cost": cost_section(rows)}
+    tables = {"ours, h 0.4": read_drag_table(HERE / "oldroyd_table2.csv"),
+              "ours, corrected": read_drag_table(HERE / "oldroyd_table2_corrected.csv")}
+    studies = fit_studies(tables)
+    sections["fit"] = fit_section(studies)
+    summary = write_fit_and_export(studies["ours, corrected"], HERE / "oldroyd_table2_corrected.csv")
+    fit = studies["ours, corrected"]["fit"]
+    plot_fig5({"corrected": tables["ours, corrected"], "h 0.4": tables["ours, h 0.4"]},
+              seed_fit_table(SEED_TABLE2.parent),
+              {"Eq. 15, our fit (corrected)": (FIT_LAW, fit.coefficients),
+               "Eq. 15, seed's k1 63.03, k2 1.459": (FIT_LAW, {})}, FIG5)
+    print(f"fit record {FIT_RECORD}, closure {summary['json']} / {summary['csv']}, Fig. 5 {FIG5}")
     md = HERE / "oldroyd_table2.md"
     if md.exists():
         text = md.read_text()
