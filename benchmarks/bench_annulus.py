@@ -15,7 +15,7 @@ to t/tc = 1.2 with tc = R_o / U_Stokes, single-rate, multi-rate or multi-rate wi
 or MPPIC, over particle-placement seeds;
 each run's bed height and packing fraction (:func:`bed`) and wall time go to
 annulus_multirate.csv next to this file, one row a run (rows are appended, so that the runs can
-be made one at a time).
+be made one at a time); ``--closure JSON --csv CSV`` runs it on another exported closure.
 
 The bed is measured here from the particle positions, as issue 16 asks (from the outer wall's
 bottom, z = -R_o): in the column |y| < ``COLUMN`` under the axis, each sphere's height above the
@@ -77,12 +77,15 @@ def bed_spread(x, d, outer_radius, depth, parts=4):
     return each.std(axis=0, ddof=1) / np.sqrt(parts)
 
 
-def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
+def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None, closure=None):
     """One reduced annulus run, ``mode`` single (DEM, single-rate), multi (DEM, multi-rate), sleep
     (multi-rate with sleep) or mppic (MPPIC in place of DEM, one sphere a parcel: the scene's
-    parcel_weight 1); its row."""
+    parcel_weight 1); its row. ``closure``: a `drag-closure export` JSON in place of the scene's
+    drag.file (as ``dpm-settle run --closure``; its law must be the scene's drag.law)."""
     scene = load_scene(scene_directory() / "annulus_small.toml")
     scene["particles"]["seed"] = seed
+    if closure is not None:
+        scene["drag"]["file"] = str(Path(closure).resolve())
     if mode == "mppic":
         scene["collisions"]["model"] = "mppic"
     else:
@@ -105,7 +108,8 @@ def run_reduced(seed, mode, end_over_tc=1.2, checkpoint=None):
     depth = scene["domain"]["upper"][0] - scene["domain"]["lower"][0]
     bed_args = (state.particles.x, scene["particles"]["diameter"], an["outer_radius"], depth)
     (h, packing), (h_sem, packing_sem) = bed(*bed_args), bed_spread(*bed_args)
-    return {"seed": seed, "mode": mode, "spheres": state.particles.n, "t_over_tc": state.time / tc,
+    return {"seed": seed, "mode": mode, **({"closure": str(closure)} if closure is not None else {}),
+            "spheres": state.particles.n, "t_over_tc": state.time / tc,
             "steps": n_steps, "wall_s": round(wall, 1), "bed_height_mm": round(h * 1e3, 4),
             "packing": round(packing, 4), "bed_height_sem_mm": round(h_sem * 1e3, 4),
             "packing_sem": round(packing_sem, 4),
@@ -348,6 +352,9 @@ def main(argv=None):
     val.add_argument("--mode", choices=["single", "multi", "sleep", "mppic"], required=True)
     val.add_argument("--end", type=float, default=1.2, help="t / tc at the end")
     val.add_argument("--checkpoint", type=Path, help="write each run's final state here (_seed<n> added)")
+    val.add_argument("--closure", type=Path, help="closure JSON in place of the scene's (rows then go to --csv)")
+    val.add_argument("--csv", type=Path, help="CSV the rows are appended to (default annulus_multirate.csv; "
+                     "required with --closure, whose rows have a closure column)")
     spd = sub.add_parser("speed", help="seconds per step by phase, both modes, same state")
     spd.add_argument("--steps-single", type=int, default=2)
     spd.add_argument("--steps-multi", type=int, default=10)
@@ -383,9 +390,11 @@ def main(argv=None):
         write_speed(rows, {"machine": machine(), "load_before": f"{load_before:.1f}",
                            "load_after": f"{os.getloadavg()[0]:.1f}", "extra": extra})
         return
-    out = HERE / "annulus_multirate.csv"
+    if args.command == "validate" and args.closure is not None and args.csv is None:
+        parser.error("--closure needs --csv (its rows have a closure column that annulus_multirate.csv lacks)")
+    out = args.csv or HERE / "annulus_multirate.csv"
     for seed in args.seeds:
-        row = run_reduced(seed, args.mode, args.end, args.checkpoint)
+        row = run_reduced(seed, args.mode, args.end, args.checkpoint, args.closure)
         row["load"] = round(os.getloadavg()[0], 1)
         print(row, flush=True)
         new = not out.exists()
