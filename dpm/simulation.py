@@ -159,10 +159,13 @@ class SettlingSolver:
         buoyant = np.outer(1.0 - fp.fluid.density / parts.rho, p.gravity)
         solver = self.fluid_solver
         if p.two_way:
-            last = ParticleForcing(uf_old, inv_tau,
-                                   buoyant - pg.at_particles(self._gradient(state.fluid)) / parts.rho[:, None])
-            held = self._held(state, last, dt) if p.collisions.holds_parcels else None
-            packing = p.collisions.packing_acceleration(parts, fp.grid, last, dt)
+            model = p.collisions
+            # the last step's forcing only for a model that predicts from it (its gradient costs 3 interpolations)
+            last = (ParticleForcing(uf_old, inv_tau,
+                                    buoyant - pg.at_particles(self._gradient(state.fluid)) / parts.rho[:, None])
+                    if model.holds_parcels or model.packing_accelerates else None)
+            held = self._held(state, last, dt) if model.holds_parcels else None
+            packing = model.packing_acceleration(parts, fp.grid, last, dt) if model.packing_accelerates else None
             felt, shift = (0.0, None) if packing is None else packing
             coupling = implicit_coupling(pg, mass, volume, inv_tau, parts.v, buoyant + felt, dt, held, shift)
             fluid, report = solver.step(state.fluid, dt, eps_c, eps_f, coupling, state.deferred_force)

@@ -99,11 +99,16 @@ class CollisionModel:
         ``holds_parcels``; ``"none"`` holds nothing."""
         raise NotImplementedError(f"{self.name} holds no parcels")
 
+    #: whether the model adds an acceleration of its own to the push (then :meth:`packing_acceleration`
+    #: gives it)
+    packing_accelerates = False
+
     def packing_acceleration(self, particles, grid, forcing: ParticleForcing, dt: float):
         """Two (n, 3) arrays, m/s^2: the acceleration the model will add to every parcel this step
         under ``forcing`` (the last step's fluid), split into the part the fluid feels through the
         drag and the part that only moves the parcels (MPPIC's implicit packing), for the fluid
-        coupling to take them into the drag and the volume flux; None (the default): none."""
+        coupling to take them into the drag and the volume flux; None: none (only models with
+        ``packing_accelerates`` have one)."""
         return None
 
     def state_arrays(self) -> dict:

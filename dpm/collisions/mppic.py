@@ -513,6 +513,7 @@ class MPPIC(CollisionModel):
         self.a_coef = 8.0 * np.sqrt(2.0) / (5.0 * np.pi) * 0.25 * (3.0 - restitution) * (1.0 + restitution)
         self.isotropy, self.packing_restitution, self.seed = bool(isotropy), float(packing_restitution), int(seed)
         self.rigid_packing, self.implicit = float(rigid_packing), packing == "implicit"
+        self.packing_accelerates = self.implicit
         self.step = 0
         #: parcel-steps at which the packing force was limited
         self.limited = np.zeros(1, np.int64)
@@ -620,8 +621,7 @@ class MPPIC(CollisionModel):
         if not self.implicit:
             return None
         x, v = particles.x.copy(), particles.v.copy()
-        volume = np.pi / 6.0 * particles.d ** 3 * particles.weight
-        mass = particles.rho * volume
+        volume, mass = particles.parcel_volume, particles.parcel_mass
         with kernels.threads_for(particles.n):
             kernels.push(x, v, forcing.uf, forcing.inv_tau, forcing.accel, mass, dt, True, np.empty_like(x))
             reflect(self.walls.packed, x, v, 0.5 * particles.d, self.wall_restitution)
