@@ -86,7 +86,8 @@ def run_scene(args) -> int:
             raise ValueError(f"--resume: no checkpoint at {checkpoint}")
         state = load_checkpoint(checkpoint, runner.solver.problem)
     output = scene["output"]
-    recorder = Recorder(runner, out, output["vtk"], resumed_at=state.step if args.resume else None)
+    recorder = Recorder(runner, out, output["vtk"], resumed_at=state.step if args.resume else None,
+                        vtk_every=output["vtk_every"] or output["every"])
     started = time.perf_counter()
     timed = {}      # the wall clock after the first step: the ETA leaves out the first step's compile
     announced = {key: np.isfinite(state.stop[key]) for key in EVENTS}
@@ -136,7 +137,7 @@ class Recorder:
     checkpoint's step, so its result holds the whole history, as the straight run's does.
     """
 
-    def __init__(self, runner, out: Path, vtk: bool, resumed_at: int | None = None):
+    def __init__(self, runner, out: Path, vtk: bool, resumed_at: int | None = None, vtk_every: int = 1):
         from dpm.vtk import VTKSeries
 
         self.runner = runner
@@ -145,11 +146,12 @@ class Recorder:
         self.log.parent.mkdir(parents=True, exist_ok=True)
         self.log.write_text("".join(json.dumps(r, default=json_default) + "\n" for r in self.records))
         self.vtk = VTKSeries(out, runner.solver.problem) if vtk else None
+        self.vtk_every = vtk_every
 
     def __call__(self, state, report):
         from dpm.diagnostics import particle_counts
 
-        if self.vtk is not None:
+        if self.vtk is not None and (state.step % self.vtk_every == 0 or self.stopped_since_frame(state)):
             self.vtk(state)
 
         v = state.particles.v
@@ -167,6 +169,12 @@ class Recorder:
         with self.log.open("a") as log:
             log.write(json.dumps(record, default=json_default) + "\n")
 
+    def stopped_since_frame(self, state) -> bool:
+        """True if the inflow stopped after the last VTK frame: h is read from the state at the stop
+        (a steady stop falls on a record), so that frame is written whatever the cadence."""
+        last = self.vtk.entries[-1][0] if self.vtk.entries else -np.inf
+        return bool(state.stop["flow_stop_time"] > last)
+
     def annulus_bed(self, state) -> dict:
         """:func:`dpm.diagnostics.annulus_bed` of the state's particles over the box's length along the axis."""
         from dpm.diagnostics import annulus_bed
@@ -182,6 +190,8 @@ class Recorder:
         from dpm.simulation import atomic_savez
 
         run, problem = self.runner, self.runner.solver.problem
+        if self.vtk is not None and (not self.vtk.entries or self.vtk.entries[-1][0] < state.time):
+            self.vtk(state)                     # h0 is read from the last state
         grid = problem.fluid.grid
         window = bed_window(run.scene, grid)
         flowing = flowing_level(run.scene, grid, state.counters["initial_volume"])

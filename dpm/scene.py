@@ -118,6 +118,9 @@ SCHEMA = {
         "bed_window": (float, 0.0, "length of the eps_bar window of Eq. 20, m (0: the box height)"),
         "vtk": (bool, False, "write particles (.vtp) and grid fields (.vtr) for ParaView at every output step, "
                              "with .pvd time series (dpm.vtk)"),
+        "vtk_every": (int, 0, "steps between VTK frames, a multiple of output.every (0: every output step); the "
+                              "step the inflow stops and the last step are written too, so that a long run keeps "
+                              "the states its bed heights are read from without a frame every record"),
     },
     "stop": {
         "flow_stop": (TIME_OR_STEADY, None, "when the inflow stops: a time, s, or \"steady\" (when the steady "
@@ -388,8 +391,15 @@ def build(scene: Scene) -> Run:
         raise SceneError(f"time.dt and time.end must be > 0 s, got {t['dt']}, {t['end']}")
     collisions.prepare(particles, grid, t["dt"])
     sv = scene["solver"]
-    if sv["preconditioner_reuse"] < 1 or scene["output"]["checkpoint_every"] % sv["preconditioner_reuse"]:
-        raise SceneError(f"output.checkpoint_every ({scene['output']['checkpoint_every']}) must be a multiple of "
+    out = scene["output"]
+    for key in ("every", "checkpoint_every"):
+        if out[key] < 1:
+            raise SceneError(f"output.{key} must be >= 1 step, got {out[key]}")
+    if out["vtk_every"] < 0 or out["vtk_every"] % out["every"]:
+        raise SceneError(f"output.vtk_every ({out['vtk_every']}) must be 0 or a positive multiple of output.every "
+                         f"({out['every']}): frames are written at diagnostics records")
+    if sv["preconditioner_reuse"] < 1 or out["checkpoint_every"] % sv["preconditioner_reuse"]:
+        raise SceneError(f"output.checkpoint_every ({out['checkpoint_every']}) must be a multiple of "
                          f"solver.preconditioner_reuse ({sv['preconditioner_reuse']}, >= 1)")
     solver = SettlingSolver(settling, FluidSolver(problem, method=sv["method"], rtol=sv["rtol"],
                                                   preconditioner_reuse=sv["preconditioner_reuse"]),

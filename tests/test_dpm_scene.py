@@ -162,6 +162,9 @@ BAD_SCENES = {
     "no closure file": ({'[drag]\nmodel = "richardson_zaki"\n': ""}, "drag.file is missing"),
     # 1e9 parcels of the box need ~1 TB: refused with the estimate, before any array is made
     "more memory than the machine": ({"count = 1528": "count = 1000000000"}, "particles.count"),
+    # settling_box records every 5 steps: a VTK frame between records could not be written
+    "vtk cadence off the records": ({"[output]": "[output]\nvtk = true\nvtk_every = 7"}, "output.vtk_every (7)"),
+    "no records": ({"\nevery = 5\n": "\nevery = 0\n"}, "output.every must be >= 1"),
     "particles inside a wall": ({"[time]": '[[walls]]\ntype = "plane"\npoint = [0.0, 0.0, 2.0e-3]\n'
                                            'normal = [0.0, 0.0, 1.0]\n\n[time]',
                                  'placement = "random"': 'placement = "random"\nregion_lower = [0.0, 0.0, 0.0]'},

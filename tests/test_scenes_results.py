@@ -67,6 +67,25 @@ def test_channel_bed_heights_read_from_vtk_are_dpm_s(channel_run):
 
 
 @pytest.mark.unit
+def test_a_sparse_vtk_cadence_keeps_the_states_the_bed_heights_are_read_from(channel_run, tmp_path):
+    # output.vtk_every = 14 steps (7 s, every 7th record): frames at its multiples, at the flow stop
+    # (20 s, not one of them) and at the end; the page's h(x) and h0(x) are then exactly those of
+    # the run with a frame at every record (the same deterministic run)
+    scene = scene_copy(tmp_path, "channel_stop_short", {"figures = false": "figures = false\nvtk = true\nvtk_every = 14"})
+    assert dpm_settle(["run", str(scene), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    sparse, dense = (scenes_results.Run.load(p) for p in (tmp_path / "run", channel_run))
+    end = sparse.result["final_time_s"]
+    assert end > 28 and end == dense.result["final_time_s"]
+    expected = sorted({7.0 * k for k in range(1, int(end // 7) + 1)} | {20.0, end})
+    np.testing.assert_allclose([t for t, _ in sparse.grids], expected, rtol=1e-9)
+    assert len(sparse.particles) == len(expected)
+    a, b = scenes_results.channel_summary(sparse), scenes_results.channel_summary(dense)
+    assert (a["h_time"], a["h0_time"]) == (b["h_time"], b["h0_time"]) == (20.0, end)
+    for key in ("h_x", "h0_x"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+@pytest.mark.unit
 def test_annulus_bed_read_from_vtk_is_dpm_s(tmp_path):
     # before t/tc = 1.2 the page reads the last state: its bed (dpm.diagnostics.annulus_bed on the
     # .vtp's parcels) is result.json's, computed on the solver's arrays at the end
