@@ -307,6 +307,13 @@ class BlockGaussSeidel:
             self.blocks.append(block)
             self.ksps.append(ksp)
 
+    def destroy(self, pc):
+        """Called by PCDestroy: the blocks are copies of the Jacobian's diagonal blocks (most of a
+        solve's memory), freed with their KSPs."""
+        for obj in self.ksps + self.blocks + ([self.work] if self.work is not None else []):
+            obj.destroy()
+        self.ksps, self.blocks, self.work = [], [], None
+
     def apply(self, pc, x, y):
         A, _ = pc.getOperators()
         y.set(0.0)

@@ -186,7 +186,10 @@ def solve(problem, case: dict, log=print, checkpoint: str | None = None) -> dict
     # a checkpoint names dofs by coordinate: it resumes on any number of ranks
     key = {"mesh": problem.mesh_path, "beta": beta,
            "dofs": W.dofmap.index_map.size_global * W.dofmap.index_map_bs}
-    records = continuation(solver, path, checkpoint or options.get("checkpoint"), key)
+    try:
+        records = continuation(solver, path, checkpoint or options.get("checkpoint"), key)
+    finally:
+        solver.newton.destroy()
 
     reaction = forces()
     u, p = ufl.split(state)[:2]

@@ -123,6 +123,17 @@ class MonolithicNewton:
         self.linear_log = []
         self.linear_solves = 0
 
+    def destroy(self) -> None:
+        """Free the PETSc objects (the KSP with its block preconditioner, the Jacobian, the
+        vectors). PETSc holds the preconditioner's Python context, so they are not freed with
+        this object: a sweep of chained Wi cases in one process grew by ~1.2 GB a case at 208k
+        unknowns (issue 18, h_sphere 0.16) without this."""
+        for name in ("ksp", "A", "b", "dx", "work", "column", "dz"):
+            obj = getattr(self, name, None)
+            if obj is not None:
+                obj.destroy()
+                setattr(self, name, None)
+
     def _create_matrix(self):
         """The Jacobian's matrix, on the compact pattern of ``fem_dns.sparsity`` (a third of
         dolfinx's entries on the periodic arrays, without its pattern's transient) where that

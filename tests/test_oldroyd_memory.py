@@ -185,6 +185,27 @@ def test_fgmres_restart_is_the_default_setting(solver):
     ksp.destroy()
 
 
+@pytest.mark.unit
+def test_a_solve_frees_its_block_preconditioner(mesh_path):
+    """PETSc holds the PCPYTHON context (BlockGaussSeidel: copies of the Jacobian's diagonal
+    blocks and their KSPs), so nothing of it was freed when a solve returned: a sweep of chained Wi
+    cases in one process grew by ~1.2 GB a case at 208k unknowns (issue 18, h_sphere 0.16), 68 MB
+    at 15k. After each of two solves no context may be left alive."""
+    import gc
+    from fem_dns.linear_solvers import BlockGaussSeidel
+
+    def alive():
+        gc.collect()
+        return {id(o) for o in gc.get_objects() if isinstance(o, BlockGaussSeidel)}
+
+    before = alive()                # other tests' solvers (the module's fixture) may hold theirs
+    case = {"fluid": {"beta": 0.5, "Wi": 0.01}, "oldroyd_b": {"wi_path": [0.01], "linear_solver": "fieldsplit"}}
+    for _ in range(2):
+        result = oldroyd_b.solve(load_problem(mesh_path, eta_s=0.5, G=1.0), case, log=lambda *a, **k: None)
+        assert result["K"] > 1
+        assert alive() <= before
+
+
 def _gmres_restart(ksp) -> int:
     """KSPGMRESGetRestart (petsc4py 3.18 has no wrapper): the restart PETSc will use."""
     petsc = ctypes.CDLL("libpetsc_real.so.3.18")
