@@ -160,7 +160,7 @@ class Recorder:
                   "exchanged_momentum": state.exchanged_momentum.tolist(),
                   "drag_impulse": state.drag_impulse.tolist(),
                   "unbalanced_impulse": state.unbalanced_impulse.tolist(),
-                  "fluid_fallbacks": self.runner.solver.fluid_solver.fallbacks,
+                  "fluid_fallbacks": state.counters["fluid_fallbacks"],
                   "eps_floored": state.counters["eps_floored"]}
         if self.runner.scene.has("annulus"):
             bed = self.annulus_bed(state)

@@ -81,6 +81,11 @@ class SettlingProblem:
             raise SimulationInputError(f"coupling.eps_min must be in (0, 1), got {self.eps_min}")
 
 
+#: the counters of a run, kept in its checkpoints (initial_volume is added at the start)
+COUNTERS = {"initial": 0, "injected": 0, "removed": 0, "eps_floored": 0, "sorts": 0,
+            "fluid_fallbacks": 0}    # steps whose lsc solve failed and were solved directly
+
+
 @dataclass
 class SettlingState:
     """Everything that evolves: fluid, particles, the deferred drag balance, the counters, and the
@@ -90,8 +95,7 @@ class SettlingState:
     particles: Particles
     step: int = 0
     deferred_force: list = None
-    counters: dict = field(default_factory=lambda: {"initial": 0, "injected": 0, "removed": 0, "eps_floored": 0,
-                                                    "sorts": 0})
+    counters: dict = field(default_factory=lambda: dict(COUNTERS))
     exchanged_momentum: np.ndarray = field(default_factory=lambda: np.zeros(3))  # drag to the fluid, kg m/s
     drag_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))        # drag on the particles, kg m/s
     stop: dict = field(default_factory=new_stop_record)
@@ -158,6 +162,7 @@ class SettlingSolver:
         inv_tau = drag_coefficient(fp.fluid.zero_shear_viscosity, parts.d, eps_p, F, parts.weight) / mass
         buoyant = np.outer(1.0 - fp.fluid.density / parts.rho, p.gravity)
         solver = self.fluid_solver
+        fallbacks = solver.fallbacks
         if p.two_way:
             model = p.collisions
             # the last step's forcing only for a model that predicts from it (its gradient costs 3 interpolations)
@@ -172,6 +177,7 @@ class SettlingSolver:
         else:
             coupling = None
             fluid, report = solver.step(state.fluid, dt)
+        state.counters["fluid_fallbacks"] += solver.fallbacks - fallbacks
         gradient = self._gradient(fluid)
         forcing = ParticleForcing(pg.at_particles(fluid.velocity), inv_tau,
                                   buoyant - pg.at_particles(gradient) / parts.rho[:, None])
@@ -350,8 +356,9 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
         parts = Particles(z["p_x"], z["p_d"], z["p_rho"], v=z["p_v"], omega=z["p_omega"], weight=z["p_weight"])
         parts.ids, parts.flags = z["p_ids"].copy(), z["p_flags"].copy()
         parts.next_id, parts.epoch = int(z["next_id"]), int(z["p_epoch"])
-        counters = {str(k): (float(v) if k == "initial_volume" else int(v))
-                    for k, v in zip(z["counter_names"], z["counters"])}
+        # a checkpoint from before a counter existed: it starts from 0 at the resume
+        counters = {**COUNTERS, **{str(k): (float(v) if k == "initial_volume" else int(v))
+                                   for k, v in zip(z["counter_names"], z["counters"])}}
         # a checkpoint from before the flow stop existed holds no stop record: nothing stopped yet,
         # and the criteria's history starts again at the resume
         stop = json.loads(str(z["stop"])) if "stop" in z.files else new_stop_record()

@@ -87,6 +87,31 @@ def test_a_checkpoint_without_a_stop_record_still_resumes(tmp_path):
             assert a[key].tobytes() == b[key].tobytes(), key
 
 
+@pytest.mark.unit
+@pytest.mark.parametrize("written", [3, None])
+def test_the_fluid_fallback_count_survives_a_resume(tmp_path, written):
+    # the count of steps the direct solver took over is the run's, not the last process's: a
+    # checkpoint holding 3 resumes at 3 (no fallback in this scene after it); one written before the
+    # counter existed resumes at 0
+    scene = str(scene_copy(tmp_path, "settling_box"))
+    out = tmp_path / "out"
+    assert main(["run", scene, "--out", str(out), "--quiet", "--end", "0.02"]) == 0
+    with np.load(out / "checkpoint.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    names, counts = list(arrays["counter_names"]), arrays["counters"].copy()
+    k = names.index("fluid_fallbacks")
+    assert counts[k] == 0
+    if written is None:
+        arrays["counter_names"], arrays["counters"] = np.delete(arrays["counter_names"], k), np.delete(counts, k)
+    else:
+        counts[k] = written
+        arrays["counters"] = counts
+    np.savez(out / "checkpoint.npz", **arrays)
+    assert main(["run", scene, "--out", str(out), "--quiet", "--end", "0.03", "--resume"]) == 0
+    records = json.loads((out / "result.json").read_text())["records"]
+    assert records[-1]["fluid_fallbacks"] == (written or 0) and records[-1]["time"] == pytest.approx(0.03)
+
+
 def _bed_state(grid, level, height, step, time, v):
     """A state whose eps_bar(z) is linear through ``level`` at ``height`` (m above the bottom), so
     that the crossing interpolated between cell centres is exactly ``height``."""
