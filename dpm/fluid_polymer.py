@@ -180,19 +180,46 @@ def _advance_cells(tau, u0, u1, u2, grad, shape, spacing, periodic, inflow, lam,
                 tau[cell, q] = (full[a, b] + h * (stretch + source - advection)) / (1.0 + h / lam)
 
 
+class PolymerStressDiverged(ValueError):
+    """The polymer stress ran away: its explicit force is unstable at this time step (time.dt)."""
+
+    def __init__(self, time: float, dt: float):
+        super().__init__(
+            f"the polymer stress diverged at t = {time:.4g} s: its force on the fluid is explicit (both-sides "
+            f"diffusion) and unstable at time.dt = {dt:.4g} s here; reduce time.dt (the seed's channel, lambda = "
+            f"0.366 s, wall shear rate ~34 1/s: 0.05 s holds, 0.07 s and 0.1 s diverge)")
+
+
+#: more sub-steps than this means the velocity has run away, not that the flow is fast
+_MAX_SUBSTEPS = 10 ** 6
+
+
 def advance_polymer_stress(problem, state, tau, dt: float) -> np.ndarray:
-    """tau_p after dt (s) in the velocity of ``state`` (module docstring), (n_cells, 6) Pa."""
+    """tau_p after dt (s) in the velocity of ``state`` (at the new time; module docstring),
+    (n_cells, 6) Pa.
+
+    Raises
+    ------
+    PolymerStressDiverged
+        The stress or the velocity it is advanced in is no longer finite (or needs more than a
+        million sub-steps).
+    """
     fluid, grid = problem.fluid, problem.grid
     L = cell_velocity_gradient(problem, state)
     speed = max(np.abs(u).max() / h for u, h in zip(state.velocity, grid.spacing))
     rate = np.abs(L).max()
-    n_sub = max(1, int(np.ceil(max(speed, rate) * dt / 0.4)))
+    substeps = max(speed, rate) * dt / 0.4
+    if not substeps <= _MAX_SUBSTEPS:
+        raise PolymerStressDiverged(state.time, dt)
+    n_sub = max(1, int(np.ceil(substeps)))
     inflow = np.array([[problem.boundary(d, side).kind == "inflow" and not grid.periodic[d] for side in range(2)]
                        for d in range(3)])
     out = np.array(tau, dtype=float, order="C")
     _advance_cells(out, *(np.ascontiguousarray(u, float) for u in state.velocity), np.ascontiguousarray(L),
                    np.asarray(grid.shape, np.int64), np.asarray(grid.spacing, float), np.asarray(grid.periodic),
                    inflow, fluid.relaxation_time, fluid.polymer_viscosity, dt / n_sub, n_sub)
+    if not np.all(np.isfinite(out)):
+        raise PolymerStressDiverged(state.time, dt)
     return out
 
 

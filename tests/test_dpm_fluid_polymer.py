@@ -73,3 +73,51 @@ def test_polymer_advection_is_the_same_across_a_periodic_face():
     np.testing.assert_allclose(advance_polymer_stress(problem, state, roll(tau), 0.5), roll(moved),
                                rtol=0, atol=1e-12 * np.abs(moved).max())
     assert np.abs(moved - tau).max() > 0.1    # and the field did move
+
+
+def _seed_duct():
+    """The seed channel's cross-section (W 1 mm across y, H 5 mm up z, channel_el30's 4 x 10 cells),
+    8 cells long and periodic along x, its fluid (eta_0 0.1 Pa s, beta 0.5, lambda 0.366 s), driven
+    to U ~ 5.6 mm/s (Q = 100 cm3/h): a wall Weissenberg number lambda gamma_dot ~ 12."""
+    grid = Grid.from_box((0, 0, 0), (4e-3, 1e-3, 5e-3), (8, 4, 10), (True, False, False))
+    fluid = FluidProperties(1220.0, 0.05, 0.05, 0.366, polymer=True)
+    return FluidProblem(grid, fluid, mean_pressure_gradient=(-6.6e3, 0, 0))
+
+
+@pytest.mark.verification
+def test_the_seed_duct_at_channel_el30s_step_reaches_the_step_independent_steady_state():
+    # channel_el30's dt (0.05 s) and half of it reach one steady state, independent of the step; its
+    # flow rate is the Newtonian duct's at eta_0 (in the continuum Oldroyd-B duct flow is, N2 = 0). Not
+    # cell by cell: the stress divergence is differenced apart from the viscous operator, which the
+    # both-sides diffusion cancels exactly only in plane flow; 4 cells across W leave up to 8% in the
+    # corner cells
+    problem = _seed_duct()
+    states = {}
+    for dt in (0.05, 0.025):
+        solver, state = FluidSolver(problem, method="direct"), FluidState.at_rest(problem)
+        for _ in range(int(round(10.0 / dt))):           # 27 lambda
+            state, _ = solver.step(state, dt)
+        states[dt] = state
+    newtonian = FluidProblem(problem.grid, FluidProperties(1220.0, 0.1), mean_pressure_gradient=(-6.6e3, 0, 0))
+    steady, _ = FluidSolver(newtonian, method="direct").step(FluidState.at_rest(newtonian), np.inf)
+    assert steady.velocity[0].mean() == pytest.approx(5.58e-3, rel=0.01)
+    for state in states.values():
+        assert state.velocity[0].mean() == pytest.approx(steady.velocity[0].mean(), rel=0.01)
+    np.testing.assert_allclose(states[0.05].velocity[0], states[0.025].velocity[0], rtol=0,
+                               atol=1e-3 * steady.velocity[0].max())
+    tau = [states[dt].polymer_stress for dt in (0.05, 0.025)]
+    assert 15.0 < np.abs(tau[0][:, 0]).max() < 45.0     # tau_xx ~ 2 lambda eta_p gamma_dot^2 = 42 Pa at the wall
+    np.testing.assert_allclose(tau[0], tau[1], rtol=0, atol=1e-3 * np.abs(tau[1]).max())
+
+
+@pytest.mark.unit
+def test_a_diverging_polymer_stress_is_reported_with_the_step_to_reduce():
+    # at twice channel_el30's step the explicit polymer force diverges (t ~ 5 s from rest): a clear
+    # error naming time.dt, not a NaN deep in a solver
+    from dpm.fluid_polymer import PolymerStressDiverged
+
+    problem = _seed_duct()
+    solver, state = FluidSolver(problem, method="direct"), FluidState.at_rest(problem)
+    with pytest.raises(PolymerStressDiverged, match=r"polymer stress diverged at t = .* time.dt = 0.1 s"):
+        for _ in range(200):
+            state, _ = solver.step(state, 0.1)
