@@ -552,8 +552,12 @@ def page(runs, channel, annulus, figures, command, notes=()) -> str:
     for r, s in zip(ch_runs, channel):
         h_when = "-" if s["h_time"] is None else f"{s['h_time']:.4g}" + ("" if r.flow_stop else " (flow running)")
         h0_when = "-" if s["h0_time"] is None else f"{s['h0_time']:.4g}" + ("" if r.result else " (not yet at rest)")
+        h0 = _mm(s["h0"])
+        rest = s["states"]["rest"]
+        if rest is not None and s["h0"] == 0 and s["h"] > 0:      # a bed, but no cell as dense as 0.5
+            h0 += f" (bottom cell eps_bar {eps_bar(r, rest)[1][0]:.3f} > 0.5)"
         lines.append(f"| {r.name} | {r.phi_i:g} | {r.elasticity:g} | {station(r):.4g} | {_mm(s['h'])} | {h_when} | "
-                     f"{_mm(s['h0'])} | {h0_when} | plotted only |")
+                     f"{h0} | {h0_when} | plotted only |")
     lines += [""] + [f"![{f.stem}]({f.name})" for f in figures if "channel" in f.name]
     an_runs = [r for r in runs if r.kind == "annulus"]
     lines += ["", "## Annulus (seed section 5.2)", "",

@@ -96,6 +96,12 @@ class FluidProperties:
         Keep the convective term div(eps U U).
     polymer : bool
         Solve the Oldroyd-B polymer stress (else tau_p = 0 and eta_p joins the Newtonian viscosity).
+    stabilisation : float
+        K >= 1 of both-sides diffusion (:mod:`dpm.fluid_polymer`): eta_s + K eta_p implicit and
+        -K eta_p lap u^n explicit. The steady state does not depend on it; a larger K holds the
+        explicit polymer force at higher Wi and longer steps but slows the elastic transients (on the
+        seed channel's cross-section at dt 0.05 s: K 1 holds its clear flow, wall Wi ~ 12, and
+        diverges at 1.3 times it; K 3 holds 1.6 times).
     """
 
     density: float
@@ -104,6 +110,7 @@ class FluidProperties:
     relaxation_time: float = 0.0
     inertia: bool = False
     polymer: bool = False
+    stabilisation: float = 1.0
 
     def __post_init__(self):
         for name in ("density", "solvent_viscosity"):
@@ -114,6 +121,8 @@ class FluidProperties:
                 raise FluidInputError(f"fluid.{name} must be >= 0, got {getattr(self, name)}")
         if self.polymer and not (self.relaxation_time > 0 and self.polymer_viscosity > 0):
             raise FluidInputError("fluid.polymer needs relaxation_time > 0 and polymer_viscosity > 0")
+        if not self.stabilisation >= 1:
+            raise FluidInputError(f"fluid.stabilisation must be >= 1 (both-sides diffusion), got {self.stabilisation}")
 
     @property
     def zero_shear_viscosity(self) -> float:
@@ -122,8 +131,10 @@ class FluidProperties:
 
     @property
     def implicit_viscosity(self) -> float:
-        """The viscosity treated implicitly (Pa s): eta_0, with or without the polymer switch (with it,
-        :mod:`dpm.fluid_polymer` adds the explicit correction of both-sides diffusion)."""
+        """The viscosity treated implicitly (Pa s): eta_0 without the polymer switch; with it eta_s + K
+        eta_p, and :mod:`dpm.fluid_polymer` adds the explicit correction of both-sides diffusion."""
+        if self.polymer:
+            return self.solvent_viscosity + self.stabilisation * self.polymer_viscosity
         return self.zero_shear_viscosity
 
 

@@ -11,9 +11,12 @@ below 0.4. Inflow faces bring tau = 0 (DESIGN.md section 3), walls carry no flux
 take the upwind value.
 
 The momentum equation gets ``div(eps tau_p)`` explicitly, stabilised by both-sides diffusion: the
-solver treats eta_0 = eta_s + eta_p implicitly and this module adds ``-div(eps eta_p grad u^n)``
-explicitly, which cancels at steady state (so steady flows are exactly Oldroyd-B) and lets the
-polymer force be explicit for any time step. Stresses in Pa, velocities m/s, times s.
+solver treats eta_s + K eta_p implicitly and this module adds ``-div(eps K eta_p grad u^n)``
+explicitly, which cancels at steady state (so steady flows are exactly Oldroyd-B).
+``FluidProperties.stabilisation`` is K (1: the standard form). The explicit force still has a step
+limit that falls with Wi: on the seed channel's cross-section (4 x 10 cells) at its flow, wall Wi ~
+12, K 1 diverges at dt 0.07 s and holds at 0.05; at 1.3 times the flow K 1 diverges at 0.05 and K 2
+holds; at 1.6 times K 3 holds (tests/test_dpm_fluid_polymer.py; NOTES.md, session 15). Stresses in Pa, velocities m/s, times s.
 
 Components are stored as (xx, yy, zz, xy, xz, yz).
 
@@ -255,6 +258,8 @@ def polymer_force(problem, state, viscous_operator) -> list:
             div = div + (np.take(gj, np.arange(2, m + 2), axis=j) - np.take(gj, np.arange(m), axis=j)) / (
                 2 * grid.spacing[j])
         volume = lat.node_volume.reshape(-1)
-        stabilise = viscous_operator(lat, state.porosity_faces[c], problem.fluid.polymer_viscosity) @ state.velocity[c]
+        fluid = problem.fluid
+        stabilise = viscous_operator(lat, state.porosity_faces[c], fluid.stabilisation * fluid.polymer_viscosity
+                                     ) @ state.velocity[c]
         forces.append(volume * div.reshape(-1) + stabilise)
     return forces

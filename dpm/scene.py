@@ -55,6 +55,9 @@ SCHEMA = {
         "relaxation_time": (float, -1.0, "lambda, s (negative: from elasticity_number)"),
         "inertia": (bool, False, "keep the convective term div(eps U U) (off where Re << 1)"),
         "polymer": (bool, False, "solve the Oldroyd-B polymer stress on the grid (needs lambda > 0, beta < 1)"),
+        "stabilisation": (float, 1.0, "K >= 1 of the polymer force's both-sides diffusion: eta_s + K eta_p implicit, "
+                                      "-K eta_p lap u explicit; the steady state does not depend on it, a larger K "
+                                      "holds higher Wi and longer steps and slows elastic transients (dpm.fluid_polymer)"),
     },
     "physics": {
         "gravity": (VEC3, [0.0, 0.0, -9.81], "gravitational acceleration, m/s^2"),
@@ -345,7 +348,7 @@ def build(scene: Scene) -> Run:
     if not 0 < fl["beta"] <= 1:
         raise SceneError(f"fluid.beta must be in (0, 1], got {fl['beta']}")
     fluid = FluidProperties(fl["density"], fl["beta"] * fl["viscosity"], (1 - fl["beta"]) * fl["viscosity"], lam,
-                            inertia=fl["inertia"], polymer=fl["polymer"])
+                            inertia=fl["inertia"], polymer=fl["polymer"], stabilisation=fl["stabilisation"])
     boundaries = {face: Boundary(b["kind"], flow_rate=b["flow_rate"], pressure=b["pressure"])
                   for face, b in scene["boundaries"].items()}
     injection = scene.values.get("injection")

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from dpm.fluid import FluidProblem, FluidProperties, FluidSolver, FluidState
-from dpm.fluid_polymer import advance_polymer_stress
+from dpm.fluid_polymer import PolymerStressDiverged, advance_polymer_stress
 from dpm.grid import Grid
 
 
@@ -75,47 +75,70 @@ def test_polymer_advection_is_the_same_across_a_periodic_face():
     assert np.abs(moved - tau).max() > 0.1    # and the field did move
 
 
-def _seed_duct():
+def _seed_duct(flow=1.0, stabilisation=1.0):
     """The seed channel's cross-section (W 1 mm across y, H 5 mm up z, channel_el30's 4 x 10 cells),
     8 cells long and periodic along x, its fluid (eta_0 0.1 Pa s, beta 0.5, lambda 0.366 s), driven
-    to U ~ 5.6 mm/s (Q = 100 cm3/h): a wall Weissenberg number lambda gamma_dot ~ 12."""
+    to U ~ 5.6 mm/s (Q = 100 cm3/h) times ``flow``: a wall Weissenberg number lambda gamma_dot ~ 12
+    times ``flow`` (1.6: the flow over a bed 37% of H deep)."""
     grid = Grid.from_box((0, 0, 0), (4e-3, 1e-3, 5e-3), (8, 4, 10), (True, False, False))
-    fluid = FluidProperties(1220.0, 0.05, 0.05, 0.366, polymer=True)
-    return FluidProblem(grid, fluid, mean_pressure_gradient=(-6.6e3, 0, 0))
+    fluid = FluidProperties(1220.0, 0.05, 0.05, 0.366, polymer=True, stabilisation=stabilisation)
+    return FluidProblem(grid, fluid, mean_pressure_gradient=(-6.6e3 * flow, 0, 0))
+
+
+def _steady(problem, dt, t=10.0):
+    solver, state = FluidSolver(problem, method="direct"), FluidState.at_rest(problem)
+    for _ in range(int(round(t / dt))):
+        state, _ = solver.step(state, dt)
+    return state
+
+
+def _newtonian_flow_rate(problem):
+    fluid = problem.fluid
+    newtonian = FluidProblem(problem.grid, FluidProperties(fluid.density, fluid.zero_shear_viscosity),
+                             mean_pressure_gradient=problem.mean_pressure_gradient)
+    steady, _ = FluidSolver(newtonian, method="direct").step(FluidState.at_rest(newtonian), np.inf)
+    return steady.velocity[0].mean()
 
 
 @pytest.mark.verification
 def test_the_seed_duct_at_channel_el30s_step_reaches_the_step_independent_steady_state():
-    # channel_el30's dt (0.05 s) and half of it reach one steady state, independent of the step; its
+    # channel_el30's step (0.05 s) and half of it reach one steady state, independent of the step; its
     # flow rate is the Newtonian duct's at eta_0 (in the continuum Oldroyd-B duct flow is, N2 = 0). Not
     # cell by cell: the stress divergence is differenced apart from the viscous operator, which the
     # both-sides diffusion cancels exactly only in plane flow; 4 cells across W leave up to 8% in the
     # corner cells
     problem = _seed_duct()
-    states = {}
-    for dt in (0.05, 0.025):
-        solver, state = FluidSolver(problem, method="direct"), FluidState.at_rest(problem)
-        for _ in range(int(round(10.0 / dt))):           # 27 lambda
-            state, _ = solver.step(state, dt)
-        states[dt] = state
-    newtonian = FluidProblem(problem.grid, FluidProperties(1220.0, 0.1), mean_pressure_gradient=(-6.6e3, 0, 0))
-    steady, _ = FluidSolver(newtonian, method="direct").step(FluidState.at_rest(newtonian), np.inf)
-    assert steady.velocity[0].mean() == pytest.approx(5.58e-3, rel=0.01)
+    states = {dt: _steady(problem, dt) for dt in (0.05, 0.025)}
+    U = _newtonian_flow_rate(problem)
+    assert U == pytest.approx(5.58e-3, rel=0.01)
     for state in states.values():
-        assert state.velocity[0].mean() == pytest.approx(steady.velocity[0].mean(), rel=0.01)
-    np.testing.assert_allclose(states[0.05].velocity[0], states[0.025].velocity[0], rtol=0,
-                               atol=1e-3 * steady.velocity[0].max())
+        assert state.velocity[0].mean() == pytest.approx(U, rel=0.01)
+    np.testing.assert_allclose(states[0.05].velocity[0], states[0.025].velocity[0], rtol=0, atol=1e-3 * U)
     tau = [states[dt].polymer_stress for dt in (0.05, 0.025)]
     assert 15.0 < np.abs(tau[0][:, 0]).max() < 45.0     # tau_xx ~ 2 lambda eta_p gamma_dot^2 = 42 Pa at the wall
     np.testing.assert_allclose(tau[0], tau[1], rtol=0, atol=1e-3 * np.abs(tau[1]).max())
+
+
+@pytest.mark.verification
+def test_a_stronger_both_sides_diffusion_holds_the_flow_over_a_bed_with_the_same_steady_state():
+    # 1.6 times the flow (over a bed 37% of H deep; wall Wi ~ 19) at dt 0.05 s: K = 1 diverges (as
+    # does 1.3 times it), K = 3 (channel_el30's) and K = 4 reach one steady state, the Newtonian flow
+    # rate's: the factor moves the step limit, not the answer
+    with pytest.raises(PolymerStressDiverged):
+        _steady(_seed_duct(1.3), 0.05)
+    states = [_steady(_seed_duct(1.6, k), 0.05) for k in (3.0, 4.0)]
+    U = _newtonian_flow_rate(_seed_duct(1.6))
+    for state in states:
+        assert state.velocity[0].mean() == pytest.approx(U, rel=0.01)
+    np.testing.assert_allclose(states[0].velocity[0], states[1].velocity[0], rtol=0, atol=1e-4 * U)
+    np.testing.assert_allclose(states[0].polymer_stress, states[1].polymer_stress, rtol=0,
+                               atol=1e-4 * np.abs(states[1].polymer_stress).max())
 
 
 @pytest.mark.unit
 def test_a_diverging_polymer_stress_is_reported_with_the_step_to_reduce():
     # at twice channel_el30's step the explicit polymer force diverges (t ~ 5 s from rest): a clear
     # error naming time.dt, not a NaN deep in a solver
-    from dpm.fluid_polymer import PolymerStressDiverged
-
     problem = _seed_duct()
     solver, state = FluidSolver(problem, method="direct"), FluidState.at_rest(problem)
     with pytest.raises(PolymerStressDiverged, match=r"polymer stress diverged at t = .* time.dt = 0.1 s"):

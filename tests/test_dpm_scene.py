@@ -164,6 +164,8 @@ BAD_SCENES = {
     "more memory than the machine": ({"count = 1528": "count = 1000000000"}, "particles.count"),
     # settling_box records every 5 steps: a VTK frame between records could not be written
     "vtk cadence off the records": ({"[output]": "[output]\nvtk = true\nvtk_every = 7"}, "output.vtk_every (7)"),
+    "weak stabilisation": ({"viscosity = 0.01": "viscosity = 0.01\nstabilisation = 0.5"},
+                           "fluid.stabilisation must be >= 1"),
     "no records": ({"\nevery = 5\n": "\nevery = 0\n"}, "output.every must be >= 1"),
     "particles inside a wall": ({"[time]": '[[walls]]\ntype = "plane"\npoint = [0.0, 0.0, 2.0e-3]\n'
                                            'normal = [0.0, 0.0, 1.0]\n\n[time]',
