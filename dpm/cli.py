@@ -255,7 +255,8 @@ def stop_report(run, state):
               "ended_by": "rest criterion" if met("rest_time") is not None else "end time",
               "final_max_speed_m_s": final["max_speed"], "final_mean_settling_m_s": final["mean_settling"],
               "history": {"time_s": record["times"], "h_station_m": record["h_station"],
-                          "max_speed_m_s": record["max_speed"], "mean_settling_m_s": record["mean_settling"]}}
+                          "max_speed_m_s": record["max_speed"], "mean_settling_m_s": record["mean_settling"],
+                          "mean_displacement_m_s": record.get("mean_displacement", [])}}
     if stop.steady:
         report["steady"] = {"station_m": stop.station, "tolerance_m": stop.tolerance, "window_s": stop.window,
                             "level": stop.level, "met": met("steady_time") is not None,

@@ -141,8 +141,11 @@ SCHEMA = {
                                              "(0, 1); the run ends when it is met (time.end stays the cap); "
                                              "unset: no criterion"),
         "rest_measure": (str, "max_speed", "the speed the rest criterion bounds: max_speed (largest |v|; DEM) | "
-                                           "mean_settling (mean velocity along gravity; MPPIC and collision-free "
-                                           "beds, whose parcel speeds keep a floor ~U_Stokes, dpm.stopping)"),
+                                           "mean_settling (mean velocity along gravity; collision-free "
+                                           "beds, whose parcel speeds keep a floor ~U_Stokes, dpm.stopping) | "
+                                           "mean_displacement (mean displacement along gravity over the output "
+                                           "interval, per s; MPPIC beds, whose packing moves positions, not "
+                                           "velocities)"),
         "rest_window": (float, 0.0, "time over which the rest criterion must hold at every output record, s "
                                     "(0: one record)"),
         "rest_after": (float, 0.0, "earliest time the rest criterion is checked, s (never before the flow stop)"),
@@ -482,8 +485,9 @@ def stop_criteria(scene: Scene, grid, boundaries, particles):
             raise SceneError(f"stop.rest_speed_fraction: the particles do not settle (U_Stokes = {u_stokes} m/s); "
                              f"particles.density must exceed fluid.density")
         rest_speed = fraction * u_stokes
-        if st["rest_measure"] not in ("max_speed", "mean_settling"):
-            raise SceneError(f"stop.rest_measure must be max_speed or mean_settling, got {st['rest_measure']!r}")
+        if st["rest_measure"] not in ("max_speed", "mean_settling", "mean_displacement"):
+            raise SceneError(f"stop.rest_measure must be max_speed, mean_settling or mean_displacement, "
+                             f"got {st['rest_measure']!r}")
         for key in ("rest_window", "rest_after"):
             if st[key] < 0:
                 raise SceneError(f"stop.{key} must be >= 0 s, got {st[key]}")

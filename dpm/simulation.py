@@ -101,6 +101,8 @@ class SettlingState:
     stop: dict = field(default_factory=new_stop_record)
     # drag the held components felt beyond what the fluid was given (dpm.coupling), kg m/s
     unbalanced_impulse: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # the particles at the last record, for the rest criterion's mean displacement (dpm.stopping)
+    rest_positions: dict = None
 
     @property
     def time(self) -> float:
@@ -309,6 +311,8 @@ def save_checkpoint(path, state: SettlingState, problem: SettlingProblem) -> Non
                    "counter_names": np.array(sorted(state.counters)),
                    "next_id": np.array(state.particles.next_id), "p_epoch": np.array(state.particles.epoch),
                    "stop": np.array(json.dumps(state.stop))})
+    if state.rest_positions is not None:
+        arrays.update({f"rest_{k}": np.asarray(v) for k, v in state.rest_positions.items()})
     if f.polymer_stress is not None:
         arrays["fluid_tau"] = f.polymer_stress
     if f.predicted_porosity is not None:
@@ -364,7 +368,9 @@ def load_checkpoint(path, problem: SettlingProblem) -> SettlingState:
         stop = json.loads(str(z["stop"])) if "stop" in z.files else new_stop_record()
         state = SettlingState(fluid, parts, int(z["step"]), [z[f"deferred{c}"] for c in range(3)], counters,
                               z["exchanged"].copy(), z["drag_impulse"].copy(), stop,
-                              z["unbalanced_impulse"].copy() if "unbalanced_impulse" in z.files else np.zeros(3))
+                              z["unbalanced_impulse"].copy() if "unbalanced_impulse" in z.files else np.zeros(3),
+                              {"time": float(z["rest_time"]), "ids": z["rest_ids"].copy(), "along": z["rest_along"].copy()}
+                              if "rest_ids" in z.files else None)
         problem.collisions.restore({k[len("collisions_"):]: z[k] for k in z.files if k.startswith("collisions_")})
         if problem.injector is not None:
             problem.injector.restore(z["injector"])

@@ -23,7 +23,13 @@ after the flow ceases and the bed collapses).
   next to an open outlet, held at one pressure over its height, draining out as a slow gravity
   current). Measured on channel_stop_short-like scenes, 40-100 s after the flow stop: the
   largest speed 0.6-2.6 U_Stokes and not falling, the mean settling velocity falling through
-  10% to 0.4% of U_Stokes.
+  10% to 0.4% of U_Stokes. ``"mean_displacement"`` is the mean displacement along gravity over
+  the last output interval, per second, of the particles present at both records: the mean
+  settling of the particles' motion rather than of their velocities. In an MPPIC bed they differ:
+  the implicit packing moves positions beyond what carries a parcel's weight without changing its
+  velocity, so the velocities keep a settling that the parcels do not make (channel_el0, 60-120 s
+  after its flow stop: mean v_z -8 um/s, mean dz/dt -0.4 um/s, the bottom layer's +2.5 um/s
+  against its v_z of -7 um/s).
 
 Everything the criteria remember (the flow stop time, the times each was met, their history at
 the output cadence and the bed profile h(x) at the flow stop) lives in ``SettlingState.stop``, so
@@ -41,7 +47,8 @@ from dpm.diagnostics import bed_height_profile
 def new_stop_record() -> dict:
     """The stop record of a run that has not stopped anything yet (times in s, nan: not yet)."""
     return {"flow_stop_time": float("nan"), "steady_time": float("nan"), "rest_time": float("nan"),
-            "times": [], "h_station": [], "max_speed": [], "mean_settling": [], "h_at_stop": []}
+            "times": [], "h_station": [], "max_speed": [], "mean_settling": [], "mean_displacement": [],
+            "h_at_stop": []}
 
 
 @dataclass
@@ -66,7 +73,7 @@ class StopCriteria:
     rest_speed : float or None
         Bound of the rest criterion's speed (m/s); None: no rest criterion.
     rest_window, rest_after : float, s
-    rest_measure : {"max_speed", "mean_settling"}
+    rest_measure : {"max_speed", "mean_settling", "mean_displacement"}
         Which speed the rest criterion bounds (module docstring).
     gravity : (3,) m/s^2
     """
@@ -97,8 +104,12 @@ class StopCriteria:
         if state.step % self.every:
             return False
         record["times"].append(t)
-        for key, value in rest_measures(state.particles.v, self.gravity).items():
-            record[key].append(value)
+        measures = rest_measures(state.particles.v, self.gravity)
+        measures["mean_displacement"] = (self._displacement_rate(state) if self.rest_measure == "mean_displacement"
+                                         else float("nan"))
+        for key, value in measures.items():
+            # a record from before a measure existed: its earlier entries are unknown
+            record.setdefault(key, [float("nan")] * (len(record["times"]) - 1)).append(value)
         if self.steady:
             record["h_station"].append(self.station_height(state.fluid.porosity))
             if flowing and np.isnan(record["steady_time"]) and self._steady_now(record):
@@ -112,11 +123,27 @@ class StopCriteria:
         if np.isfinite(record["flow_stop_time"]):
             since = max(since, record["flow_stop_time"])
         recent = _window(record["times"], since, self.rest_window, t)
-        speeds = np.abs(record[self.rest_measure])
+        speeds = np.abs(record[self.rest_measure])      # nan (unknown) is never below the bound
         if recent is not None and np.all(speeds[recent] < self.rest_speed):
             record["rest_time"] = t
             return True
         return False
+
+    def _displacement_rate(self, state) -> float:
+        """Mean displacement along gravity (m/s) since the last record of the particles present at
+        both; nan at the first record (or the first after resuming from a checkpoint without them).
+        Remembers this record's positions in ``state.rest_positions``."""
+        p = state.particles
+        down = np.asarray(self.gravity, float) / np.linalg.norm(self.gravity)
+        along = p.x @ down
+        previous, state.rest_positions = state.rest_positions, {"time": state.time, "ids": p.ids.copy(),
+                                                                "along": along}
+        if previous is None or not state.time > previous["time"]:
+            return float("nan")
+        _, before, now = np.intersect1d(previous["ids"], p.ids, assume_unique=True, return_indices=True)
+        if not len(now):
+            return 0.0
+        return float(np.mean(along[now] - previous["along"][before]) / (state.time - previous["time"]))
 
     def station_height(self, porosity) -> float:
         """h at the steady station (m above the bottom)."""

@@ -54,10 +54,13 @@ def test_inflow_stops_and_the_run_ends_once_the_bed_is_at_rest(tmp_path):
 
 
 @pytest.mark.unit
-def test_resume_across_the_flow_stop_is_bit_identical(tmp_path):
+@pytest.mark.parametrize("measure", ["mean_settling", "mean_displacement"])
+def test_resume_across_the_flow_stop_is_bit_identical(tmp_path, measure):
     # split before the stop (t = 20 s) and again after it: the second resume starts from a state
     # whose inflow is already stopped, which the fresh solver must take over from the checkpoint
-    scene = str(scene_copy(tmp_path, "channel_stop_short"))
+    # (with the mean displacement, also the last record's positions it is measured from)
+    scene = str(scene_copy(tmp_path, "channel_stop_short",
+                           {'rest_measure = "mean_settling"': f'rest_measure = "{measure}"'}))
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert main(["run", scene, "--out", str(straight), "--quiet", "--end", "30"]) == 0
     assert main(["run", scene, "--out", str(split), "--quiet", "--end", "16"]) == 0
@@ -69,6 +72,37 @@ def test_resume_across_the_flow_stop_is_bit_identical(tmp_path):
         assert int(a["step"]) == int(b["step"]) == 60
         for key in ("p_x", "p_v", "p_ids", "fluid_u0", "fluid_u2", "fluid_p", "injector", "stop"):
             assert a[key].tobytes() == b[key].tobytes(), key
+
+
+@pytest.mark.unit
+def test_the_mean_displacement_is_the_particles_motion_not_their_velocity():
+    # parcels whose velocities settle at 1 mm/s while their positions rise by 2 um/s (what the MPPIC
+    # packing does to a bed), one leaving and one arriving between the records: the measure is the
+    # mean displacement along gravity, per s, of the parcels present at both records: -2 um/s
+    from dpm.grid import Grid
+    from dpm.stopping import StopCriteria, new_stop_record
+
+    grid = Grid.from_box((0, 0, 0), (0.1, 1e-3, 1e-3), (20, 2, 10))
+    stop = StopCriteria(grid, 0.5, 1, rest_speed=1e-6, rest_measure="mean_displacement")
+    rng = np.random.default_rng(7)
+    x = rng.uniform(0, 1e-3, (50, 3))
+    v = np.tile([0.0, 0.0, -1e-3], (50, 1))
+
+    def state(t, ids, x):
+        return SimpleNamespace(time=t, step=int(round(2 * t)), stop=record, rest_positions=positions[0],
+                               particles=SimpleNamespace(x=x, v=v[:len(ids)], ids=ids, n=len(ids)),
+                               fluid=SimpleNamespace(porosity=np.ones(grid.n_cells)))
+    record, positions = new_stop_record(), [None]
+    record["flow_stop_time"] = 0.0
+    first = state(1.0, np.arange(50), x)
+    assert not stop.after_step(first)
+    positions[0] = first.rest_positions
+    moved = x[1:] + [0.0, 0.0, 2e-6 * 2.0]                         # ids 1..49 rose by 4 um in 2 s
+    later = state(3.0, np.append(np.arange(1, 50), 99), np.vstack([moved, [[5e-4, 5e-4, 0.0]]]))
+    stop.after_step(later)
+    assert np.isnan(record["mean_displacement"][0])                # no earlier record
+    assert record["mean_displacement"][1] == pytest.approx(-2e-6, rel=1e-9)
+    assert record["mean_settling"][1] == pytest.approx(1e-3)        # the velocities say otherwise
 
 
 @pytest.mark.unit
